@@ -1,0 +1,49 @@
+# One entry point for set-up, tests, the demo and the benchmarks.
+#   make test   create .venv (python3.12), install the package with its extras, run ruff and pytest
+#   make demo   same set-up, then run the two-stage pipeline on the embedded default (lvtg-demo)
+# The first install downloads a few GB (torch from PyPI).
+
+SHELL := /bin/bash
+VENV := .venv
+PY := $(VENV)/bin/python
+# python3.12 on PATH, or a pyenv-installed 3.12 when PATH only has a pyenv shim that does not resolve.
+PYTHON312 ?= $(shell for p in python3.12 $$HOME/.pyenv/versions/3.12*/bin/python3.12 /usr/bin/python3.12 /usr/local/bin/python3.12; do \
+	"$$p" -c 'import sys; assert sys.version_info[:2] == (3, 12)' >/dev/null 2>&1 && { echo "$$p"; break; }; done)
+STAMP := $(VENV)/.installed
+
+.PHONY: setup sysdeps test lint pytest demo bench clean
+
+$(STAMP): pyproject.toml
+	@test -n "$(PYTHON312)" || { echo "error: python3.12 not found (lerobot 0.6 needs Python >= 3.12)"; exit 1; }
+	@test -x $(PY) || $(PYTHON312) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e ".[test]"
+	@touch $(STAMP)
+
+# Mesa's software OpenGL for headless MuJoCo rendering (the simulated benchmark), from Debian's packages.
+sysdeps:
+	@if ! ldconfig -p | grep -q libOSMesa.so; then \
+		if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+			apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libosmesa6 libegl1 libgl1-mesa-dri >/dev/null; \
+		else echo "warning: libosmesa6 missing; install it (apt-get install libosmesa6) for the simulated benchmark"; fi; \
+	fi
+
+setup: sysdeps $(STAMP)
+
+lint: setup
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+pytest: setup
+	HF_HUB_OFFLINE=1 $(VENV)/bin/pytest -q
+
+test: lint pytest
+
+demo: setup
+	HF_HUB_OFFLINE=1 $(VENV)/bin/lvtg-demo
+
+bench: setup
+	@for b in benchmarks/bench_*.py; do echo "== $$b"; HF_HUB_OFFLINE=1 $(PY) $$b || exit 1; done
+
+clean:
+	rm -rf $(VENV) build *.egg-info .pytest_cache

@@ -1,0 +1,15 @@
+"""Names shared across the package, defined once. LeRobot's own keys come from `lerobot.utils.constants`."""
+
+from lerobot.utils.constants import OBS_IMAGES
+
+# Camera names of the two LVTG fingers, as used in robot configs (`--robot.cameras`) and datasets.
+TACTILE_LEFT = "tactile_left"
+TACTILE_RIGHT = "tactile_right"
+# A camera whose name starts with this prefix is treated as tactile by default.
+TACTILE_CAMERA_PREFIX = "tactile"
+TACTILE_IMAGE_PREFIX = f"{OBS_IMAGES}.{TACTILE_CAMERA_PREFIX}"
+
+
+def is_tactile_key(key: str, prefix: str = TACTILE_IMAGE_PREFIX) -> bool:
+    """Whether a dataset/policy feature key is a tactile image stream (`observation.images.tactile*`)."""
+    return key.startswith(prefix)

@@ -1,0 +1,9 @@
+"""Alias module so that stock LeRobot finds this plugin with no extra flags.
+
+LeRobot's `register_third_party_plugins()` (lerobot/utils/import_utils.py) imports every installed
+distribution whose metadata Name starts with `lerobot_policy_` (or `lerobot_camera_`, ...) as a module of
+exactly that name. Our distribution is `lerobot_policy_lvtg`, so this module must exist; importing the
+real package registers every policy, camera, robot, processor step and env type it provides.
+"""
+
+import lerobot_lvtg  # noqa: F401
