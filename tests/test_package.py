@@ -17,8 +17,15 @@ from lerobot_lvtg.datasets.synthetic import (
     tactile_reference,
 )
 
-# Every type this package registers, per LeRobot registry. Extend it as capabilities land.
-EXPECTED_REGISTRATIONS: dict[str, set[str]] = {}
+# Every type this package registers, per LeRobot registry.
+EXPECTED_REGISTRATIONS: dict[str, set[str]] = {
+    "policy": {"act_lvtg"},
+    "camera": {"lvtg"},
+    "robot": {"so101_follower_lvtg", "lvtg_sim"},
+    "teleop": {"lvtg_sim_expert"},
+    "env": {"lvtg_sim"},
+    "processor": {"lvtg_tactile_enhance"},
+}
 
 
 def _registries_after_stock_discovery() -> dict[str, list[str]]:
