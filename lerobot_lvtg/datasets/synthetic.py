@@ -190,4 +190,23 @@ def build_synthetic_dataset(
             dataset.add_frame(frame)
         dataset.save_episode()
     dataset.finalize()
+    store_synthetic_calibrations(dataset.root, spec)
     return dataset
+
+
+def store_synthetic_calibrations(root: str | Path, spec: SyntheticLVTGSpec) -> None:
+    """Store identity calibrations of both tactile cameras with the dataset, as a recording would.
+
+    The frames are already rectified, so the calibration is the identity; the reference is the
+    noise-free gel image and alpha is fitted from it like `lvtg-calibrate reference` does.
+    """
+    from lerobot_lvtg.datasets.tactile_calibration import save_dataset_calibrations
+    from lerobot_lvtg.tactile.calibration import TactileCalibration
+    from lerobot_lvtg.tactile.reference import fit_alpha
+
+    h, w = spec.tactile_size
+    calibrations = {}
+    for finger, name in enumerate((TACTILE_LEFT, TACTILE_RIGHT)):
+        reference = tactile_reference(spec, finger)
+        calibrations[name] = TactileCalibration.identity((w, h), reference, alpha=fit_alpha(reference))
+    save_dataset_calibrations(root, calibrations, representations=dict.fromkeys(calibrations, "rectified"))

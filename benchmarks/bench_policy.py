@@ -1,0 +1,243 @@
+"""Training-step time, `select_action` latency and peak memory of `act_lvtg` per tactile mode, against
+LeRobot's own `act` in the same run, on the same data and dims.
+
+Baselines: `act` given the RGB camera only (vision-only), and `act` given the two tactile images as extra
+ordinary cameras (the same number of image streams as `act_lvtg` with touch). Each configuration runs in
+its own subprocess, so its peak resident memory (CPU) or peak allocated memory (CUDA) is its own.
+
+Targets (issue 6): `pretrained` <= 1.3x the step time of `act` with the same number of image streams (the
+encoder is frozen: no backward through it), and `pretrained` with the feature cache
+(`tactile_cache_features`, steady state once every frame was seen) <= 1.0x vision-only `act`.
+
+Usage:
+
+```shell
+python benchmarks/bench_policy.py                      # CPU, 2 threads, < 2 minutes
+python benchmarks/bench_policy.py --device=cuda --batch_size=64 --height=480 --width=640 --dim_model=512
+```
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+RESULTS = Path(__file__).resolve().parent / "results" / "policy.json"
+CASES = {
+    "act (RGB only)": {"policy": "act", "tactile_as_cameras": False},
+    "act (RGB + tactile as cameras)": {"policy": "act", "tactile_as_cameras": True},
+    "act_lvtg none": {"policy": "act_lvtg", "tactile_mode": "none"},
+    "act_lvtg raw": {"policy": "act_lvtg", "tactile_mode": "raw"},
+    "act_lvtg pretrained": {"policy": "act_lvtg", "tactile_mode": "pretrained"},
+    "act_lvtg pretrained + cache": {"policy": "act_lvtg", "tactile_mode": "pretrained", "cache": True},
+}
+
+
+def _features(args, tactile_as_cameras: bool, with_tactile: bool):
+    from lerobot.configs import FeatureType
+    from lerobot.configs.types import PolicyFeature
+    from lerobot.utils.constants import ACTION, OBS_STATE
+
+    image = PolicyFeature(type=FeatureType.VISUAL, shape=(3, args.height, args.width))
+    features = {
+        "observation.images.front": image,
+        OBS_STATE: PolicyFeature(type=FeatureType.STATE, shape=(7,)),
+    }
+    if with_tactile:
+        # Plain ACT would see the tactile streams under non-tactile names (as extra cameras).
+        prefix = "observation.images.cam_" if tactile_as_cameras else "observation.images."
+        for finger in ("tactile_left", "tactile_right"):
+            features[prefix + finger] = image
+    return features, {ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(7,))}
+
+
+def _make_batch(features, args, torch, device):
+    from lerobot.utils.constants import ACTION
+
+    g = torch.Generator().manual_seed(0)
+    batch = {k: torch.rand(args.batch_size, *ft.shape, generator=g) for k, ft in features.items()}
+    batch[ACTION] = torch.randn(args.batch_size, args.chunk_size, 7, generator=g)
+    batch["action_is_pad"] = torch.zeros(args.batch_size, args.chunk_size, dtype=torch.bool)
+    batch["index"] = torch.arange(args.batch_size)
+    return {k: v.to(device) for k, v in batch.items()}
+
+
+def run_case(name: str, args) -> dict:
+    """Time one configuration in this process (called in a subprocess by `main`)."""
+    import resource
+
+    import torch
+    from lerobot.policies.act.configuration_act import ACTConfig
+    from lerobot.policies.act.modeling_act import ACTPolicy
+
+    import lerobot_lvtg  # noqa: F401
+    from lerobot_lvtg.policies.act_lvtg.configuration_act_lvtg import ACTLVTGConfig
+    from lerobot_lvtg.policies.act_lvtg.modeling_act_lvtg import ACTLVTGPolicy
+    from lerobot_lvtg.policies.act_lvtg.steps_act_lvtg import raw_input_key
+
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    case = CASES[name]
+    device = torch.device(args.device)
+    common = {
+        "device": args.device,
+        "push_to_hub": False,
+        "pretrained_backbone_weights": None,
+        "dim_model": args.dim_model,
+        "n_heads": 4,
+        "dim_feedforward": 4 * args.dim_model,
+        "n_encoder_layers": 2,
+        "n_decoder_layers": 1,
+        "n_vae_encoder_layers": 2,
+        "chunk_size": args.chunk_size,
+        "n_action_steps": args.chunk_size,
+    }
+    with_tactile = case.get("tactile_as_cameras") or case["policy"] == "act_lvtg"
+    features, outputs = _features(args, bool(case.get("tactile_as_cameras")), with_tactile)
+    if case["policy"] == "act":
+        cfg = ACTConfig(**common)
+        cls = ACTPolicy
+    else:
+        extra = {"tactile_mode": case["tactile_mode"], "tactile_cache_features": bool(case.get("cache"))}
+        if case["tactile_mode"] == "pretrained":
+            extra["tactile_encoder_path"] = str(_encoder(args))
+        cfg = ACTLVTGConfig(**common, **extra)
+        cls = ACTLVTGPolicy
+    cfg.input_features, cfg.output_features = features, outputs
+    policy = cls(cfg).to(device)
+    batch = _make_batch(features, args, torch, device)
+    if case.get("tactile_mode") == "pretrained":
+        for key in ("observation.images.front", "observation.state"):
+            batch[raw_input_key(key)] = batch[key]
+    optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=1e-5)
+    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
+    if device.type == "cuda":
+        torch.cuda.reset_peak_memory_stats()
+
+    step_times = []
+    policy.train()
+    for i in range(args.warmup + args.steps):
+        sync()
+        t0 = time.perf_counter()
+        loss, _ = policy.forward(batch)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        sync()
+        if i >= args.warmup:  # the cache case is then in its steady state (every frame seen)
+            step_times.append(time.perf_counter() - t0)
+
+    policy.eval()
+    single = {k: v[:1] for k, v in batch.items() if k.startswith("observation.")}
+    latencies = []
+    with torch.no_grad():
+        for i in range(args.warmup + args.steps):
+            policy.reset()  # empty action queue: every call runs the model
+            sync()
+            t0 = time.perf_counter()
+            policy.select_action(single)
+            sync()
+            if i >= args.warmup:
+                latencies.append(time.perf_counter() - t0)
+    if device.type == "cuda":
+        peak_mb = torch.cuda.max_memory_allocated() / 2**20
+    else:
+        peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    trainable = sum(p.numel() for p in policy.parameters() if p.requires_grad)
+    return {
+        "step_s_median": statistics.median(step_times),
+        "select_action_s_median": statistics.median(latencies),
+        "peak_memory_mb": peak_mb,
+        "trainable_params_m": trainable / 1e6,
+    }
+
+
+def _encoder(args) -> Path:
+    """A randomly initialised LVTG encoder for the bench's keys (timing does not depend on training)."""
+    import torch
+
+    from lerobot_lvtg.encoder.configuration_lvtg_encoder import LVTGEncoderConfig
+    from lerobot_lvtg.encoder.modeling_lvtg_encoder import LVTGEncoder
+
+    path = Path(args.tmp) / "encoder"
+    if not (path / "model.safetensors").is_file():
+        torch.manual_seed(0)
+        LVTGEncoder(LVTGEncoderConfig(), load_backbone_weights=False).save_pretrained(path)
+    return path
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--batch_size", type=int, default=8)
+    p.add_argument("--height", type=int, default=96)
+    p.add_argument("--width", type=int, default=128)
+    p.add_argument("--dim_model", type=int, default=128)
+    p.add_argument("--chunk_size", type=int, default=48)
+    p.add_argument("--steps", type=int, default=5)
+    p.add_argument("--warmup", type=int, default=2)
+    p.add_argument("--case", help=argparse.SUPPRESS)
+    p.add_argument("--tmp", help=argparse.SUPPRESS)
+    args = p.parse_args()
+    if args.case:
+        print(json.dumps(run_case(args.case, args)))
+        return
+
+    results = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in CASES:
+            cmd = [sys.executable, __file__, f"--case={name}", f"--tmp={tmp}"]
+            cmd += [f"--{k}={v}" for k, v in vars(args).items() if k not in ("case", "tmp")]
+            env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+            out = subprocess.run(cmd, capture_output=True, text=True, env=env)
+            if out.returncode != 0:
+                raise RuntimeError(f"case {name!r} failed:\n{out.stderr[-3000:]}")
+            results[name] = json.loads(out.stdout.strip().splitlines()[-1])
+            print(f"  measured {name}", flush=True)
+
+    vision = results["act (RGB only)"]["step_s_median"]
+    streams = results["act (RGB + tactile as cameras)"]["step_s_median"]
+    print(
+        f"\nact_lvtg vs LeRobot act, {args.device}, {args.threads} threads, batch {args.batch_size}, "
+        f"{args.height}x{args.width} images (RGB + 2 tactile), dim_model {args.dim_model}, chunk {args.chunk_size}"
+    )
+    print(f"{'configuration':<34}{'step s':>9}{'x act':>7}{'x act+cams':>11}{'select_action s':>17}"
+          f"{'peak MB':>9}{'train. M':>10}")  # fmt: skip
+    for name, r in results.items():
+        r["step_vs_act_rgb"] = r["step_s_median"] / vision
+        r["step_vs_act_same_streams"] = r["step_s_median"] / streams
+        print(
+            f"{name:<34}{r['step_s_median']:>9.3f}{r['step_vs_act_rgb']:>7.2f}{r['step_vs_act_same_streams']:>11.2f}"
+            f"{r['select_action_s_median']:>17.4f}{r['peak_memory_mb']:>9.0f}{r['trainable_params_m']:>10.2f}"
+        )
+    targets = {
+        "pretrained <= 1.3x act with the same image streams": results["act_lvtg pretrained"][
+            "step_vs_act_same_streams"
+        ]
+        <= 1.3,
+        "pretrained + cache <= 1.0x vision-only act": results["act_lvtg pretrained + cache"][
+            "step_vs_act_rgb"
+        ]
+        <= 1.0,
+    }
+    for target, ok in targets.items():
+        print(f"target {target}: {'met' if ok else 'NOT met'}")
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    payload = {"settings": {k: v for k, v in vars(args).items() if k not in ("case", "tmp")}, "results": results,
+               "targets": targets}  # fmt: skip
+    tmp_file = RESULTS.with_suffix(".json.tmp")
+    tmp_file.write_text(json.dumps(payload, indent=2))
+    tmp_file.replace(RESULTS)
+    print(f"wrote {RESULTS}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""LeRobot cameras provided by lerobot_lvtg."""

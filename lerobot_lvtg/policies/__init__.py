@@ -1,0 +1,1 @@
+"""LeRobot policies provided by lerobot_lvtg."""

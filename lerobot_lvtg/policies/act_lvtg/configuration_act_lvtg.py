@@ -1,0 +1,176 @@
+"""Configuration of `act_lvtg`: LeRobot's ACT with a tactile branch (stage 2 of the LVTG paper).
+
+Only the `tactile_*` fields are new; every other field is `ACTConfig`'s
+(`lerobot/policies/act/configuration_act.py`) and means exactly what it means there.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from lerobot.configs import FeatureType, PreTrainedConfig
+from lerobot.configs.types import PolicyFeature
+from lerobot.policies.act.configuration_act import ACTConfig
+
+from lerobot_lvtg.constants import TACTILE_IMAGE_PREFIX
+
+TACTILE_MODES = ("none", "raw", "pretrained")
+TACTILE_TOKEN_MODES = ("pooled", "feature_map")
+TACTILE_ENHANCE_MODES = ("auto", "always", "never")
+TACTILE_DIAGNOSTICS = ("none", "zero", "shuffle")
+
+
+@PreTrainedConfig.register_subclass("act_lvtg")
+@dataclass
+class ACTLVTGConfig(ACTConfig):
+    """ACT with a tactile branch. See `ACTConfig` for the inherited fields.
+
+    Tactile image keys never go through ACT's shared RGB backbone: `image_features` excludes them, so ACT
+    builds its backbone and camera tokens for the RGB cameras only, and the tactile branch adds its own
+    tokens to the transformer encoder (see `modeling_act_lvtg.py` for the token layout).
+
+    Args:
+        tactile_mode: "none" (vision-only ACT, numerically identical to LeRobot's `act` on the same
+            cameras), "raw" (tactile images through a ResNet tactile backbone trained with the policy, the
+            paper's "+Tactile, no pretraining") or "pretrained" (the frozen contrastive LVTG encoder, the
+            paper's "+Pretraining").
+        tactile_keys: Feature keys of the tactile image streams. None: every input whose key starts with
+            `tactile_key_prefix`. Each must be a (3, H, W) image; sizes may differ from the RGB cameras and
+            from each other.
+        tactile_key_prefix: Prefix that marks a tactile stream when `tactile_keys` is None.
+        tactile_tokens: "pooled" (one token per tactile stream in "raw" mode; one tactile-embedding token
+            plus one visual-embedding token in "pretrained" mode, as the paper's z = [v; t; q]) or
+            "feature_map" (adds the h*w layer-4 feature-map cells of every tactile stream as tokens, like
+            ACT's camera tokens).
+        tactile_backbone: torchvision ResNet of the "raw" tactile branch.
+        tactile_shared_backbone: One tactile backbone for all fingers ("raw" mode; the fingers are the same
+            sensor), else one per tactile key.
+        tactile_pretrained_backbone_weights: torchvision weights of the "raw" tactile backbone (e.g.
+            "ResNet18_Weights.IMAGENET1K_V1"); None (default, offline-safe) starts from random weights.
+        tactile_encoder_path: Local directory or Hub id of a pretrained `LVTGEncoder` (from
+            `lvtg-pretrain`); required in "pretrained" mode. Read only when a policy is built from scratch.
+        tactile_encoder_config: The encoder's own config, recorded when the encoder is first loaded so that a
+            checkpoint rebuilds the encoder (whose weights are in the policy's `model.safetensors`) without
+            fetching `tactile_encoder_path` again. Filled in automatically; leave it unset.
+        tactile_embed_dim: Expected embedding size of the pretrained encoder; None accepts the encoder's.
+        tactile_use_visual_embedding: "pretrained" mode: also feed the frozen visual embedding v as a token
+            (Algorithm 1, z = concat(v, t, q)); ACT's own RGB tokens are kept either way.
+        tactile_cache_features: "pretrained" mode: cache the frozen encoder's embeddings per dataset frame
+            (keyed by the batch's `index`) during training, so each frame is encoded once. Only valid
+            without image augmentation (cached embeddings are of the first view of a frame).
+        tactile_enhance: Whether the preprocessor applies the contact enhancement (`lvtg_tactile_enhance`)
+            to the tactile streams. "auto": when the dataset carries LVTG calibrations for them (datasets of
+            rectified frames do); "always": required; "never": off (e.g. the dataset already holds enhanced
+            frames). The step is saved with the checkpoint, so inference re-applies it.
+        tactile_calibration_root: A dataset root whose `meta/lvtg_calibration/` holds the calibrations to
+            use; None: the training dataset's own root.
+        tactile_diagnostic: Evaluation-time modality diagnostic, applied only when the model is in eval mode
+            (select_action, validation): "zero" replaces the tactile tokens' content by zeros, "shuffle"
+            permutes the tactile tokens across the batch; "none" (default) leaves them. Compare the action error or
+            success rate with and without to measure how much the policy relies on touch.
+        input_image_size: (height, width) that every camera, RGB and tactile, must have, e.g. [480, 640] for
+            the paper's configs; None accepts any size.
+    """
+
+    # Tactile branch.
+    tactile_mode: str = "none"
+    tactile_keys: list[str] | None = None
+    tactile_key_prefix: str = TACTILE_IMAGE_PREFIX
+    tactile_tokens: str = "pooled"
+    # "raw" mode backbone.
+    tactile_backbone: str = "resnet18"
+    tactile_shared_backbone: bool = True
+    tactile_pretrained_backbone_weights: str | None = None
+    # "pretrained" mode encoder.
+    tactile_encoder_path: str | None = None
+    tactile_encoder_config: dict[str, Any] | None = None
+    tactile_embed_dim: int | None = None
+    tactile_use_visual_embedding: bool = True
+    tactile_cache_features: bool = False
+    # Preprocessing.
+    tactile_enhance: str = "auto"
+    tactile_calibration_root: str | None = None
+    # Evaluation.
+    tactile_diagnostic: str = "none"
+    input_image_size: list[int] | None = None
+
+    def __post_init__(self):
+        super().__post_init__()
+        for name, value, choices in (
+            ("tactile_mode", self.tactile_mode, TACTILE_MODES),
+            ("tactile_tokens", self.tactile_tokens, TACTILE_TOKEN_MODES),
+            ("tactile_enhance", self.tactile_enhance, TACTILE_ENHANCE_MODES),
+            ("tactile_diagnostic", self.tactile_diagnostic, TACTILE_DIAGNOSTICS),
+        ):
+            if value not in choices:
+                raise ValueError(f"`{name}` must be one of {list(choices)}. Got {value!r}.")
+        if not self.tactile_backbone.startswith("resnet"):
+            raise ValueError(
+                f"`tactile_backbone` must be one of the ResNet variants. Got {self.tactile_backbone!r}."
+            )
+        if self.tactile_keys is not None and len(set(self.tactile_keys)) != len(self.tactile_keys):
+            raise ValueError(f"`tactile_keys` has duplicates: {self.tactile_keys}.")
+        if self.input_image_size is not None and len(self.input_image_size) != 2:
+            raise ValueError(f"`input_image_size` must be [height, width]. Got {self.input_image_size}.")
+
+    @property
+    def tactile_features(self) -> dict[str, PolicyFeature]:
+        """The tactile image inputs, in a fixed order (the configured one, else the input order)."""
+        inputs = self.input_features or {}
+        if self.tactile_keys is not None:
+            return {key: inputs[key] for key in self.tactile_keys if key in inputs}
+        return {key: ft for key, ft in inputs.items() if key.startswith(self.tactile_key_prefix)}
+
+    @property
+    def image_features(self) -> dict[str, PolicyFeature]:
+        """RGB cameras only: the inputs that go through ACT's shared backbone."""
+        tactile = set(self.tactile_keys or ()) | set(self.tactile_features)
+        return {key: ft for key, ft in super().image_features.items() if key not in tactile}
+
+    def validate_features(self) -> None:
+        """Check the tactile streams against the dataset's features; errors name the key."""
+        # Checked here rather than in __post_init__: on the command line draccus replaces __post_init__
+        # errors by a generic "Couldn't instantiate class" message.
+        if self.tactile_mode == "pretrained" and not (
+            self.tactile_encoder_path or self.tactile_encoder_config
+        ):
+            raise ValueError(
+                "`tactile_encoder_path` is required when `tactile_mode='pretrained'`: pass the directory or Hub "
+                "id of an encoder trained with `lvtg-pretrain`, e.g. --policy.tactile_encoder_path=outputs/encoder."
+            )
+        inputs = self.input_features or {}
+        image_keys = sorted(k for k, ft in inputs.items() if ft.type is FeatureType.VISUAL)
+        for key in self.tactile_keys or ():
+            if key not in inputs:
+                raise ValueError(
+                    f"Tactile key {key!r} is configured in `tactile_keys` but absent from the dataset's "
+                    f"features. Image features present: {image_keys}."
+                )
+        for key, ft in self.tactile_features.items():
+            if ft.type is not FeatureType.VISUAL or len(ft.shape) != 3 or ft.shape[0] != 3:
+                raise ValueError(
+                    f"Tactile key {key!r} must be a 3-channel image feature (3, H, W); got a {ft.type.value} "
+                    f"feature of shape {tuple(ft.shape)}. Vector tactile signals are not supported by "
+                    "`act_lvtg`; set `tactile_keys` to the tactile image streams."
+                )
+        if self.tactile_mode != "none" and not self.tactile_features:
+            raise ValueError(
+                f"`tactile_mode={self.tactile_mode!r}` needs at least one tactile image key, but no input "
+                f"starts with {self.tactile_key_prefix!r} (set `tactile_keys`). Image features present: "
+                f"{image_keys}."
+            )
+        if not self.image_features and not self.env_state_feature:
+            raise ValueError(
+                "`act_lvtg` needs at least one RGB camera (an image key that is not tactile) or the "
+                f"environment state among the inputs. Image features present: {image_keys}; tactile: "
+                f"{sorted(self.tactile_features)}."
+            )
+        if self.input_image_size is not None:
+            expected = tuple(self.input_image_size)
+            for key in image_keys:
+                if tuple(inputs[key].shape[1:]) != expected:
+                    raise ValueError(
+                        f"Image key {key!r} has size {tuple(inputs[key].shape[1:])} (height, width) but "
+                        f"`input_image_size` is {list(expected)}."
+                    )

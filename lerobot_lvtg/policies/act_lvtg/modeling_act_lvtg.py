@@ -1,0 +1,396 @@
+"""`act_lvtg`: LeRobot's Action Chunking Transformer with a tactile branch (stage 2 of the LVTG paper).
+
+What changes from upstream `lerobot/policies/act/modeling_act.py` (v0.6.1), which is reused, not copied:
+
+* `ACTLVTG(ACT)` builds ACT unchanged for the RGB cameras (`config.image_features` excludes the tactile
+  keys), then adds a tactile branch whose tokens are appended to the transformer encoder's input through
+  forward pre-hooks on `ACT.encoder` and `ACT.decoder` (the decoder's cross-attention needs the extended
+  positional embedding). `ACT.forward` runs as is, so the loss (masked L1 over the chunk + beta * KL, the
+  paper's L_policy) and the VAE are LeRobot's.
+* Encoder token layout, S = 1 latent + 1 state (+1 env) + sum over RGB cameras of h*w feature cells
+  (ACT's), followed by the tactile tokens:
+    - "none": no tactile tokens; the model is LeRobot's ACT (same parameters, same outputs).
+    - "raw", pooled: one token per tactile stream (global-average-pooled layer-4 ResNet feature).
+    - "pretrained", pooled: one token for the frozen tactile embedding t = norm(g_t([f_t(T); q])) and one
+      for the frozen visual embedding v = norm(g_v(f_v(I))) (paper Algorithm 1, z = concat(v, t, q); q is
+      ACT's own state token).
+    - "feature_map" adds, per tactile stream, its h*w layer-4 cells (e.g. 15*20 = 300 at 480x640).
+  Pooled is the default: it is the paper's design and keeps attention cost independent of the tactile
+  resolution (300 extra tokens per finger at 480x640 would triple the encoder sequence).
+* `ACTLVTGPolicy(ACTPolicy)` only swaps the model; `forward`, `select_action`, `predict_action_chunk`
+  and `get_optim_params` are ACT's (a frozen encoder has no trainable parameters, so it gets no LR group).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import contextvars
+import copy
+import logging
+from collections.abc import Iterator
+
+import einops
+import torch
+import torchvision
+from lerobot.policies.act.modeling_act import (
+    ACT,
+    ACTPolicy,
+    ACTSinusoidalPositionEmbedding2d,
+    ACTTemporalEnsembler,
+)
+from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.utils.constants import OBS_STATE
+from torch import Tensor, nn
+from torchvision.models._utils import IntermediateLayerGetter
+from torchvision.ops.misc import FrozenBatchNorm2d
+
+from lerobot_lvtg.policies.act_lvtg.configuration_act_lvtg import ACTLVTGConfig
+from lerobot_lvtg.policies.act_lvtg.steps_act_lvtg import raw_input_key
+
+logger = logging.getLogger(__name__)
+
+# Set while a policy is rebuilt from a checkpoint: its weights (ACT's backbone, the tactile backbone, the
+# frozen encoder) come from `model.safetensors`, so nothing may be downloaded to initialise them.
+_FROM_CHECKPOINT: contextvars.ContextVar[bool] = contextvars.ContextVar(
+    "act_lvtg_from_checkpoint", default=False
+)
+
+
+@contextlib.contextmanager
+def _building_from_checkpoint() -> Iterator[None]:
+    token = _FROM_CHECKPOINT.set(True)
+    try:
+        yield
+    finally:
+        _FROM_CHECKPOINT.reset(token)
+
+
+class RunningInputNorm(nn.Module):
+    """Per-channel standardisation of an image stream with statistics of that stream itself.
+
+    The mean and variance are accumulated (exactly, Chan et al.'s parallel update) over every training
+    batch and saved with the weights; training and evaluation both normalise with the accumulated values,
+    so the two agree. Tactile frames are never normalised with ImageNet RGB statistics.
+    """
+
+    def __init__(self, channels: int = 3):
+        super().__init__()
+        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+        self.register_buffer("mean", torch.zeros(channels, dtype=torch.float64))
+        self.register_buffer("m2", torch.zeros(channels, dtype=torch.float64))
+
+    def forward(self, x: Tensor) -> Tensor:  # x: (B, C, H, W)
+        if self.training:
+            with torch.no_grad():
+                flat = x.detach().transpose(0, 1).reshape(x.shape[1], -1).double()  # (C, B*H*W)
+                n = flat.shape[1]
+                batch_mean = flat.mean(1)
+                batch_m2 = ((flat - batch_mean[:, None]) ** 2).sum(1)
+                total = self.count + n
+                delta = batch_mean - self.mean
+                self.mean += delta * n / total
+                self.m2 += batch_m2 + delta**2 * self.count * n / total
+                self.count.copy_(total)
+        if self.count < 2:
+            return x
+        std = (self.m2 / (self.count - 1)).sqrt().clamp_min(1e-6)
+        mean, std = self.mean.to(x.dtype)[None, :, None, None], std.to(x.dtype)[None, :, None, None]
+        return (x - mean) / std
+
+
+def _resnet_trunk(name: str, weights: str | None, frozen_bn: bool) -> tuple[nn.Module, int]:
+    """A torchvision ResNet up to layer4 and its channel count. Offline-safe when `weights` is None.
+
+    `frozen_bn` for ImageNet-initialised backbones, as in ACT's RGB backbone; from random weights the batch
+    norms train (a from-scratch ResNet needs real normalisation). It follows the config, not `weights`, so
+    a checkpoint rebuilt without downloading has the same layers.
+    """
+    norm_layer = FrozenBatchNorm2d if frozen_bn else nn.BatchNorm2d
+    model = getattr(torchvision.models, name)(weights=weights, norm_layer=norm_layer)
+    return IntermediateLayerGetter(model, return_layers={"layer4": "feature_map"}), model.fc.in_features
+
+
+class RawTactileTokens(nn.Module):
+    """The "raw" tactile branch: ResNet tactile backbone(s) trained with the policy, no pretraining."""
+
+    def __init__(self, config: ACTLVTGConfig, weights: str | None):
+        super().__init__()
+        self.keys = list(config.tactile_features)
+        self.feature_map_tokens = config.tactile_tokens == "feature_map"
+        self.input_norm = nn.ModuleList(RunningInputNorm(3) for _ in self.keys)
+        n_backbones = 1 if config.tactile_shared_backbone else len(self.keys)
+        frozen_bn = config.tactile_pretrained_backbone_weights is not None
+        trunks = [_resnet_trunk(config.tactile_backbone, weights, frozen_bn) for _ in range(n_backbones)]
+        self.backbones = nn.ModuleList(trunk for trunk, _ in trunks)
+        channels = trunks[0][1]
+        self.proj = nn.Conv2d(channels, config.dim_model, kernel_size=1)
+        # Which finger a token comes from (the backbone may be shared).
+        self.key_embed = nn.Embedding(len(self.keys), config.dim_model)
+        if self.feature_map_tokens:
+            self.pos_2d = ACTSinusoidalPositionEmbedding2d(config.dim_model // 2)
+
+    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
+        """Tokens (T, B, D), their positional embeddings (T, 1, D) and which are tactile (T,) bool."""
+        tokens, pos = [], []
+        for i, key in enumerate(self.keys):
+            x = self.input_norm[i](batch[key])  # (B, 3, H, W), each stream at its own size
+            fmap = self.backbones[min(i, len(self.backbones) - 1)](x)["feature_map"]  # (B, C, h, w)
+            key_pos = self.key_embed.weight[i][None, None]  # (1, 1, D)
+            if self.feature_map_tokens:
+                cells = einops.rearrange(self.proj(fmap), "b d h w -> (h w) b d")
+                cell_pos = einops.rearrange(self.pos_2d(fmap).to(fmap.dtype), "1 d h w -> (h w) 1 d")
+                tokens.append(cells)
+                pos.append(cell_pos + key_pos)
+            else:
+                pooled = fmap.mean(dim=(2, 3), keepdim=True)  # (B, C, 1, 1)
+                tokens.append(self.proj(pooled).flatten(1)[None])  # (1, B, D)
+                pos.append(key_pos)
+        tokens = torch.cat(tokens)
+        return tokens, torch.cat(pos), torch.ones(tokens.shape[0], dtype=torch.bool, device=tokens.device)
+
+
+class FrozenEncoderTokens(nn.Module):
+    """The "pretrained" tactile branch: tokens from the frozen LVTG encoder.
+
+    The encoder is kept in eval mode and run without gradients (no backward through it); only the
+    projections from its embedding space to ACT's `dim_model` are trained.
+    """
+
+    def __init__(self, config: ACTLVTGConfig, encoder: nn.Module):
+        super().__init__()
+        self.encoder = encoder
+        for p in self.encoder.parameters():
+            p.requires_grad_(False)
+        enc_cfg = encoder.config
+        self.tactile_keys = list(config.tactile_features)
+        self.visual_key = enc_cfg.visual_key
+        self.use_visual = config.tactile_use_visual_embedding
+        self.feature_map_tokens = config.tactile_tokens == "feature_map"
+        self.cache_features = config.tactile_cache_features
+        embed_dim = enc_cfg.embed_dim
+        d = config.dim_model
+        self.tactile_proj = nn.Linear(embed_dim, d)
+        self.visual_proj = nn.Linear(embed_dim, d) if self.use_visual else None
+        n_1d = 2 if self.use_visual else 1
+        self.pos_embed = nn.Embedding(n_1d, d)
+        if self.feature_map_tokens:
+            with torch.no_grad():
+                probe = {k: torch.zeros(1, *config.tactile_features[k].shape) for k in self.tactile_keys}
+                channels = {k: v.shape[1] for k, v in self.encoder.tactile_feature_maps(probe).items()}
+            self.fmap_proj = nn.ModuleList(nn.Conv2d(channels[k], d, 1) for k in self.tactile_keys)
+            self.key_embed = nn.Embedding(len(self.tactile_keys), d)
+            self.pos_2d = ACTSinusoidalPositionEmbedding2d(d // 2)
+        # Frame index -> (t, v) embeddings; filled during training when `tactile_cache_features`.
+        self._cache: dict[int, Tensor] = {}
+
+    def train(self, mode: bool = True) -> FrozenEncoderTokens:
+        super().train(mode)
+        self.encoder.eval()  # frozen: its batch norms and dropout never switch to training behaviour
+        return self
+
+    def _embed(self, batch: dict[str, Tensor]) -> Tensor:
+        """(B, 2, E): the frozen tactile and visual embeddings (t, v) of each sample."""
+        tactile = {k: batch[k] for k in self.tactile_keys}
+        state = batch[raw_input_key(OBS_STATE)]
+        t = self.encoder.encode_tactile(tactile, state)
+        v = self.encoder.encode_visual(batch[raw_input_key(self.visual_key)]) if self.use_visual else t
+        return torch.stack([t, v], dim=1)
+
+    @torch.no_grad()
+    def embeddings(self, batch: dict[str, Tensor]) -> Tensor:
+        """(B, 2, E) embeddings, from the per-frame cache where allowed (training, frames with an index)."""
+        use_cache = self.cache_features and self.training and "index" in batch
+        if not use_cache:
+            return self._embed(batch)
+        index = batch["index"].reshape(-1).tolist()
+        missing = [i for i, idx in enumerate(index) if idx not in self._cache]
+        if missing:
+            sel = torch.tensor(missing, device=batch[OBS_STATE].device)
+            sub = {
+                k: v.index_select(0, sel) for k, v in batch.items() if isinstance(v, Tensor) and v.ndim > 0
+            }
+            for row, emb in zip(missing, self._embed(sub), strict=True):
+                self._cache[index[row]] = emb
+        return torch.stack([self._cache[idx] for idx in index])
+
+    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
+        """Tokens (T, B, D), positional embeddings (T, 1, D) and which are tactile (T,) bool."""
+        emb = self.embeddings(batch).detach()  # (B, 2, E)
+        tokens = [self.tactile_proj(emb[:, 0])[None]]
+        is_tactile = [True]
+        if self.visual_proj is not None:
+            tokens.append(self.visual_proj(emb[:, 1])[None])
+            is_tactile.append(False)
+        pos = [self.pos_embed.weight[:, None]]  # (n_1d, 1, D)
+        if self.feature_map_tokens:
+            with torch.no_grad():
+                fmaps = self.encoder.tactile_feature_maps({k: batch[k] for k in self.tactile_keys})
+            for i, key in enumerate(self.tactile_keys):
+                fmap = fmaps[key].detach()
+                tokens.append(einops.rearrange(self.fmap_proj[i](fmap), "b d h w -> (h w) b d"))
+                is_tactile.extend([True] * tokens[-1].shape[0])
+                cell_pos = einops.rearrange(self.pos_2d(fmap).to(fmap.dtype), "1 d h w -> (h w) 1 d")
+                pos.append(cell_pos + self.key_embed.weight[i][None, None])
+        tokens = torch.cat(tokens)
+        return tokens, torch.cat(pos), torch.tensor(is_tactile, device=tokens.device)
+
+
+def load_tactile_encoder(config: ACTLVTGConfig) -> nn.Module:
+    """The LVTG encoder for "pretrained" mode, checked against the policy's inputs.
+
+    Fresh policy: loaded from `tactile_encoder_path` and its config recorded in `tactile_encoder_config`.
+    From a checkpoint (or once the config is recorded): rebuilt from `tactile_encoder_config` with no
+    download; the weights then come from the policy's own `model.safetensors`.
+    """
+    from lerobot_lvtg.encoder.modeling_lvtg_encoder import LVTGEncoder
+
+    from_checkpoint = _FROM_CHECKPOINT.get() or config.pretrained_path is not None
+    if config.tactile_encoder_config is not None:
+        encoder = LVTGEncoder(dict(config.tactile_encoder_config), load_backbone_weights=False)
+    elif from_checkpoint:
+        raise ValueError(
+            "This act_lvtg checkpoint has `tactile_mode='pretrained'` but no `tactile_encoder_config`, so its "
+            "frozen encoder cannot be rebuilt offline. Re-save the checkpoint with lerobot_lvtg >= 0.1."
+        )
+    else:
+        logger.info("Loading the frozen LVTG encoder from %s", config.tactile_encoder_path)
+        encoder = LVTGEncoder.from_pretrained(config.tactile_encoder_path)
+        config.tactile_encoder_config = encoder.config.to_dict()
+    check_encoder_matches(config, encoder)
+    return encoder
+
+
+def check_encoder_matches(config: ACTLVTGConfig, encoder: nn.Module) -> None:
+    """Raise a ValueError naming the key when the encoder does not fit the policy's inputs."""
+    enc = encoder.config
+    source = config.tactile_encoder_path or "tactile_encoder_config"
+    policy_keys = set(config.tactile_features)
+    if set(enc.tactile_keys) != policy_keys:
+        raise ValueError(
+            f"The LVTG encoder {source!r} was trained on tactile keys {sorted(enc.tactile_keys)} but the "
+            f"policy's tactile inputs are {sorted(policy_keys)}; missing from the dataset: "
+            f"{sorted(set(enc.tactile_keys) - policy_keys)}, not used by the encoder: "
+            f"{sorted(policy_keys - set(enc.tactile_keys))}."
+        )
+    if config.tactile_use_visual_embedding and enc.visual_key not in config.image_features:
+        raise ValueError(
+            f"The LVTG encoder {source!r} encodes the visual key {enc.visual_key!r}, which is not among the "
+            f"policy's RGB inputs {sorted(config.image_features)}."
+        )
+    if config.tactile_embed_dim is not None and enc.embed_dim != config.tactile_embed_dim:
+        raise ValueError(
+            f"The LVTG encoder {source!r} has embed_dim={enc.embed_dim} but `tactile_embed_dim` is "
+            f"{config.tactile_embed_dim}."
+        )
+    state = config.robot_state_feature
+    enc_state_dim = getattr(enc, "state_dim", None)
+    if state is None:
+        raise ValueError(f"The LVTG encoder conditions on {OBS_STATE!r}, which the dataset lacks.")
+    if enc_state_dim is not None and enc_state_dim != state.shape[0]:
+        raise ValueError(
+            f"The LVTG encoder {source!r} expects {enc.state_key!r} of size {enc_state_dim} but the "
+            f"dataset's {OBS_STATE!r} has size {state.shape[0]}."
+        )
+
+
+class ACTLVTG(ACT):
+    """ACT plus tactile tokens appended to the transformer encoder's input (see the module docstring)."""
+
+    def __init__(self, config: ACTLVTGConfig):
+        from_checkpoint = _FROM_CHECKPOINT.get()
+        act_config = config
+        if from_checkpoint and config.pretrained_backbone_weights is not None:
+            # ACT would fetch ImageNet weights that the checkpoint overwrites anyway.
+            act_config = copy.copy(config)
+            act_config.pretrained_backbone_weights = None
+        super().__init__(act_config)
+        self.config = config
+        self.tactile_branch: nn.Module | None = None
+        if config.tactile_mode == "raw":
+            weights = None if from_checkpoint else config.tactile_pretrained_backbone_weights
+            self.tactile_branch = RawTactileTokens(config, weights)
+        elif config.tactile_mode == "pretrained":
+            self.tactile_branch = FrozenEncoderTokens(config, load_tactile_encoder(config))
+        self._extra: tuple[Tensor, Tensor] | None = None
+        if self.tactile_branch is not None:
+            self.encoder.register_forward_pre_hook(self._extend_encoder_input, with_kwargs=True)
+            self.decoder.register_forward_pre_hook(self._extend_decoder_memory_pos, with_kwargs=True)
+
+    def _extend_encoder_input(self, module, args, kwargs):
+        # ACT.forward calls self.encoder(tokens, pos_embed=pos) (modeling_act.py L495): append ours.
+        if self._extra is None:
+            return None
+        tokens, pos = self._extra
+        (x,) = args
+        kwargs = dict(kwargs, pos_embed=torch.cat([kwargs["pos_embed"], pos]))
+        return (torch.cat([x, tokens]),), kwargs
+
+    def _extend_decoder_memory_pos(self, module, args, kwargs):
+        # The decoder cross-attends to the encoder output, which now includes our tokens (L502-507).
+        if self._extra is None:
+            return None
+        _, pos = self._extra
+        kwargs = dict(kwargs, encoder_pos_embed=torch.cat([kwargs["encoder_pos_embed"], pos]))
+        return args, kwargs
+
+    def _apply_diagnostic(self, tokens: Tensor, is_tactile: Tensor) -> Tensor:
+        """Evaluation-time ablation of the tactile tokens (rows of `tokens` (T, B, D) where `is_tactile`).
+
+        Only touch is ablated: the frozen visual-embedding token of "pretrained" mode is left as is.
+        """
+        mode = self.config.tactile_diagnostic
+        if self.training or mode == "none":
+            return tokens
+        if mode == "zero":
+            ablated = torch.zeros_like(tokens)
+        else:
+            batch_size = tokens.shape[1]
+            if batch_size < 2:
+                raise ValueError("`tactile_diagnostic='shuffle'` needs a batch of at least 2 observations.")
+            # A random cyclic shift: every sample gets another sample's touch (no sample keeps its own).
+            shift = int(torch.randint(1, batch_size, (1,)))
+            ablated = tokens.roll(shifts=shift, dims=1)
+        return torch.where(is_tactile[:, None, None], ablated, tokens)
+
+    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, tuple[Tensor, Tensor] | tuple[None, None]]:
+        """ACT's forward with the tactile tokens added.
+
+        `batch` is ACT's (see `ACT.forward`) plus each tactile key as a (B, 3, H_k, W_k) float image, and in
+        "pretrained" mode the preprocessor's un-normalised copies of the encoder's inputs
+        (`observation.lvtg_raw.*`).
+        """
+        if self.tactile_branch is None:
+            return super().forward(batch)
+        tokens, pos, is_tactile = self.tactile_branch(batch)
+        self._extra = (self._apply_diagnostic(tokens, is_tactile), pos.to(tokens.dtype))
+        try:
+            return super().forward(batch)
+        finally:
+            self._extra = None
+
+
+class ACTLVTGPolicy(ACTPolicy):
+    """LeRobot's `ACTPolicy` running `ACTLVTG`; everything but the model is ACT's."""
+
+    config_class = ACTLVTGConfig
+    name = "act_lvtg"
+
+    def __init__(self, config: ACTLVTGConfig, **kwargs):
+        # ACTPolicy.__init__ would build a plain ACT first; these are its lines with our model instead.
+        PreTrainedPolicy.__init__(self, config)
+        config.validate_features()
+        self.config = config
+        self.model = ACTLVTG(config)
+        if config.temporal_ensemble_coeff is not None:
+            self.temporal_ensembler = ACTTemporalEnsembler(config.temporal_ensemble_coeff, config.chunk_size)
+        self.reset()
+
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path, *args, **kwargs):
+        """LeRobot's `from_pretrained`, building the model without downloading anything.
+
+        ACT's ImageNet backbone, the raw tactile backbone's init weights and the pretrained encoder's Hub
+        id are all skipped: every weight comes from the checkpoint's `model.safetensors`.
+        """
+        with _building_from_checkpoint():
+            return super().from_pretrained(pretrained_name_or_path, *args, **kwargs)

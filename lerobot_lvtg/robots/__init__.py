@@ -1,0 +1,1 @@
+"""LeRobot robots with LVTG tactile fingers."""

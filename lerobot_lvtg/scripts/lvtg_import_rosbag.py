@@ -1,0 +1,52 @@
+"""Import ROS bags (ROS 1 `.bag`, ROS 2 folders) of an LVTG robot into a `LeRobotDataset`.
+
+No ROS installation is needed (the `rosbags` reader). Every bag becomes one episode (or one per segment
+around gaps), all streams resampled at `--fps` by nearest timestamp; the largest accepted offset per
+stream is printed and stored in `meta/lvtg_import.json`.
+
+Example:
+
+```shell
+lvtg-import-rosbag \
+    --bags='[recordings/]' \
+    --topics.rgb=/camera/color/image_raw \
+    --topics.tactile_left=/lvtg/left/image_raw/compressed \
+    --topics.tactile_right=/lvtg/right/image_raw/compressed \
+    --topics.state=/joint_states --topics.action=/joint_commands \
+    --calibration.tactile_left=calib/left.json --calibration.tactile_right=calib/right.json \
+    --fps=30 --sync=nearest --tolerance_s=0.034 \
+    --dataset.repo_id=user/lvtg_wipe --dataset.single_task="wipe the plate" \
+    --push_to_hub=false
+```
+"""
+
+import logging
+import sys
+
+from lerobot.configs import parser
+from lerobot.utils.utils import init_logging
+
+from lerobot_lvtg.data_import.errors import DataImportError
+from lerobot_lvtg.data_import.rosbag import RosbagImportConfig, format_report, import_rosbags
+
+
+@parser.wrap()
+def import_rosbag(cfg: RosbagImportConfig):
+    """Run the import and print the per-stream offsets; bad input exits with status 2 and the reason."""
+    try:
+        result = import_rosbags(cfg)
+    except DataImportError as e:
+        logging.error(f"lvtg-import-rosbag: {e}")
+        sys.exit(2)
+    print(format_report(result))
+    return result
+
+
+def main():
+    """Console entry point `lvtg-import-rosbag`."""
+    init_logging()
+    import_rosbag()
+
+
+if __name__ == "__main__":
+    main()

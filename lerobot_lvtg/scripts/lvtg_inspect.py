@@ -1,0 +1,104 @@
+"""Print a dataset's tactile summary and write a contact sheet PNG, to see whether the tactile stream is alive.
+
+The summary lists every tactile key (size, lossless or not), the calibration stored with the dataset
+(present, hash, matching the frame size) and the frames with contact per episode (dark-channel energy of
+the enhancement). The contact sheet shows RGB and both fingers' raw and enhanced frames at a few
+timestamps of one episode.
+
+Example:
+
+```shell
+lvtg-inspect --dataset.repo_id=user/lvtg_wipe --dataset.root=data/lvtg_wipe \
+    --episode=0 --num_timestamps=4 --output=contact_sheet.png
+```
+"""
+
+import json
+import logging
+import sys
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from lerobot.configs import parser
+from lerobot.utils.utils import init_logging
+
+from lerobot_lvtg.data_import.inspect import (
+    DEFAULT_CONTACT_THRESHOLD,
+    contact_sheet,
+    inspect_dataset,
+    write_png,
+)
+
+
+@dataclass
+class InspectDatasetConfig:
+    """The dataset to inspect.
+
+    Args:
+        repo_id: Dataset id.
+        root: Local dataset folder (None: LeRobot's cache for `repo_id`).
+    """
+
+    repo_id: str = ""
+    root: Path | None = None
+
+
+@dataclass
+class InspectConfig:
+    """Settings of `lvtg-inspect`.
+
+    Args:
+        dataset: The dataset.
+        episode: Episode of the contact sheet.
+        num_timestamps: Rows (evenly spaced timestamps) of the contact sheet.
+        output: Contact sheet PNG; None = `lvtg_contact_sheet_<name>_ep<episode>.png` in the current folder.
+        contact_threshold: Mean darkening (grey levels) above which a frame counts as in contact.
+        json_path: Also write the summary as JSON here.
+    """
+
+    dataset: InspectDatasetConfig = field(default_factory=InspectDatasetConfig)
+    episode: int = 0
+    num_timestamps: int = 4
+    output: Path | None = None
+    contact_threshold: float = DEFAULT_CONTACT_THRESHOLD
+    json_path: Path | None = None
+
+
+@parser.wrap()
+def inspect(cfg: InspectConfig):
+    """Load the dataset, print the summary, write the contact sheet (and JSON)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    if not cfg.dataset.repo_id:
+        logging.error("lvtg-inspect: `dataset.repo_id` is required")
+        sys.exit(2)
+    dataset = LeRobotDataset(cfg.dataset.repo_id, root=cfg.dataset.root)
+    summary = inspect_dataset(dataset, cfg.contact_threshold)
+    print(summary.format())
+    if not 0 <= cfg.episode < summary.num_episodes:
+        logging.error(
+            f"lvtg-inspect: `episode` {cfg.episode} is out of range ({summary.num_episodes} episodes)"
+        )
+        sys.exit(2)
+    sheet, frames = contact_sheet(dataset, cfg.episode, cfg.num_timestamps)
+    name = cfg.dataset.repo_id.replace("/", "_")
+    output = cfg.output or Path(f"lvtg_contact_sheet_{name}_ep{cfg.episode}.png")
+    write_png(output, sheet)
+    print(f"contact sheet (episode {cfg.episode}, frames {frames}) -> {output}")
+    if cfg.json_path is not None:
+        content = asdict(summary) | {"root": str(summary.root)}
+        cfg.json_path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = cfg.json_path.with_name(f".{cfg.json_path.name}.tmp")
+        tmp.write_text(json.dumps(content, indent=2))
+        tmp.replace(cfg.json_path)
+    return summary
+
+
+def main():
+    """Console entry point `lvtg-inspect`."""
+    init_logging()
+    inspect()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,181 @@
+"""Evaluate a policy, the scripted expert or the touch-blind baseline on a sim task (`lvtg-sim-eval`).
+
+Prints the paper's metrics over `n_episodes` (>= 50 by default: 10 trials cannot separate 0.42 from 0.54):
+completion rate, task duration (seconds, successful episodes), slip and damage counts, and the efficiency
+score = completion rate / duration. Evaluation seeds start at `seed` (default 1,000,000, disjoint from the
+generator's 0..N); the blind baseline's constant is tuned first on other seeds.
+
+Examples:
+    ```shell
+    lvtg-sim-eval --env.task=wipe --controller=expert
+    lvtg-sim-eval --env.task=wipe --controller=blind
+    lvtg-sim-eval --env.task=fragile_grasp --policy.path=outputs/train/act/checkpoints/last/pretrained_model \\
+        --policy.device=cpu --output_path=eval_fragile.json
+    ```
+"""
+
+import json
+import logging
+import math
+import os
+import tempfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from lerobot.configs import parser
+from lerobot.configs.policies import PreTrainedConfig
+from lerobot.utils.utils import init_logging
+
+from lerobot_lvtg.sim.configuration_lvtg_sim import LVTGSimEnvConfig
+
+CONTROLLERS = ("policy", "expert", "blind")
+
+
+@dataclass
+class SimEvalConfig:
+    env: LVTGSimEnvConfig = field(default_factory=LVTGSimEnvConfig)
+    # A trained policy (`--policy.path=<checkpoint>/pretrained_model`); selects controller "policy".
+    policy: PreTrainedConfig | None = None
+    controller: str = "expert"  # "policy", "expert" or "blind"
+    n_episodes: int = 50
+    seed: int = 1_000_000  # first evaluation seed
+    blind_value: float | None = None  # the blind constant; None = tuned on `blind_tune_episodes` seeds
+    blind_tune_episodes: int = 30
+    output_path: str | None = None  # write the metrics (and per-episode results) as JSON here
+
+    def __post_init__(self):
+        policy_path = parser.get_path_arg("policy")
+        if policy_path:
+            cli_overrides = parser.get_cli_overrides("policy") or []
+            self.policy = PreTrainedConfig.from_pretrained(policy_path, cli_overrides=cli_overrides)
+            self.policy.pretrained_path = Path(policy_path)
+            self.controller = "policy"
+        if self.controller not in CONTROLLERS:
+            raise ValueError(f"`controller` must be one of {list(CONTROLLERS)}, got {self.controller!r}")
+        if self.controller == "policy" and self.policy is None:
+            raise ValueError("`controller=policy` needs `--policy.path=<checkpoint>/pretrained_model`")
+        if self.n_episodes < 1:
+            raise ValueError(f"`n_episodes` must be positive, got {self.n_episodes}")
+
+    @classmethod
+    def __get_path_fields__(cls) -> list[str]:
+        return ["policy"]
+
+
+def summarize(results) -> dict:
+    """The paper's metrics from per-episode results (`EpisodeResult`s)."""
+    n = len(results)
+    successes = [r for r in results if r.success]
+    rate = len(successes) / n if n else 0.0
+    duration = float(np.mean([r.duration_s for r in successes])) if successes else math.nan
+    return {
+        "episodes": n,
+        "completion_rate": rate,
+        "duration_s": duration,
+        "slip_count": int(sum(r.slip_count for r in results)),
+        "slips_per_episode": float(np.mean([r.slip_count for r in results])) if n else 0.0,
+        "damage_count": int(sum(r.damage_count for r in results)),
+        "efficiency": rate / duration if successes else 0.0,
+        "failures": {k: sum(r.failure == k for r in results) for k in sorted({r.failure for r in results} - {""})},
+    }
+
+
+def format_metrics(name: str, m: dict) -> str:
+    head = f"{'controller':<22} {'episodes':>8} {'completion':>10} {'duration_s':>10} {'slips':>6} {'damage':>6} {'efficiency':>10}"
+    dur = "-" if math.isnan(m["duration_s"]) else f"{m['duration_s']:.2f}"
+    row = (f"{name:<22} {m['episodes']:>8} {m['completion_rate']:>10.2f} {dur:>10} {m['slip_count']:>6} "
+           f"{m['damage_count']:>6} {m['efficiency']:>10.3f}")  # fmt: skip
+    return head + "\n" + row
+
+
+def evaluate_policy(cfg: SimEvalConfig, seeds) -> list:
+    """Roll a trained LeRobot policy out in the env, the way `lerobot-eval` does, keeping the sim's events."""
+    import torch
+    from lerobot.envs.factory import make_env_pre_post_processors
+    from lerobot.envs.utils import preprocess_observation
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+
+    from lerobot_lvtg.sim.env import LVTGSimEnv
+    from lerobot_lvtg.sim.rollout import EpisodeResult
+
+    policy = make_policy(cfg=cfg.policy, env_cfg=cfg.env)
+    policy.eval()
+    pre, post = make_pre_post_processors(
+        policy_cfg=cfg.policy, pretrained_path=cfg.policy.pretrained_path,
+        preprocessor_overrides={"device_processor": {"device": str(policy.config.device)}},
+    )  # fmt: skip
+    env_pre, env_post = make_env_pre_post_processors(env_cfg=cfg.env, policy_cfg=cfg.policy)
+    kwargs = dict(cfg.env.gym_kwargs)
+    kwargs.pop("max_episode_steps")
+    env = LVTGSimEnv(task=cfg.env.task, **kwargs)
+    results = []
+    try:
+        for seed in seeds:
+            obs, info = env.reset(seed=int(seed))
+            policy.reset()
+            while True:
+                batched = {"agent_pos": obs["agent_pos"][None]}
+                if "pixels" in obs:
+                    batched["pixels"] = {k: v[None] for k, v in obs["pixels"].items()}
+                observation = preprocess_observation(batched)
+                observation["task"] = [env.task_description]
+                observation = pre(env_pre(observation))
+                with torch.inference_mode():
+                    action = policy.select_action(observation)
+                action = env_post({"action": post(action)})["action"]
+                obs, _, terminated, truncated, info = env.step(action.squeeze(0).cpu().numpy())
+                if terminated or truncated:
+                    break
+            results.append(EpisodeResult(
+                seed=int(seed), success=info["is_success"], steps=info["step"], slip_count=info["slip_count"],
+                damage_count=info["damage_count"], failure=info["failure"], params=dict(env.task.params),
+            ))  # fmt: skip
+    finally:
+        env.close()
+    return results
+
+
+def run(cfg: SimEvalConfig) -> dict:
+    from lerobot_lvtg.sim.rollout import run_episodes, tune_blind
+
+    seeds = range(cfg.seed, cfg.seed + cfg.n_episodes)
+    extra = {}
+    if cfg.controller == "policy":
+        results = evaluate_policy(cfg, seeds)
+        name = f"policy ({cfg.policy.type})"
+    elif cfg.controller == "expert":
+        results = run_episodes(cfg.env.task, "expert", seeds)
+        name = "expert (touch)"
+    else:
+        value = cfg.blind_value
+        if value is None:
+            tune = range(cfg.seed + 5_000_000, cfg.seed + 5_000_000 + cfg.blind_tune_episodes)
+            value, rates = tune_blind(cfg.env.task, tune)
+            extra["blind_tuning"] = {str(k): v for k, v in rates.items()}
+        extra["blind_value"] = value
+        results = run_episodes(cfg.env.task, "blind", seeds, blind_value=value)
+        name = f"blind ({value * 1000:.1f} mm)"
+    metrics = {"task": cfg.env.task, "controller": cfg.controller, **summarize(results), **extra}
+    print(f"lvtg_sim task {cfg.env.task!r}, seeds {cfg.seed}..{cfg.seed + cfg.n_episodes - 1}")
+    print(format_metrics(name, metrics))
+    if cfg.output_path:
+        out = Path(cfg.output_path)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        payload = {**metrics, "per_episode": [asdict(r) for r in results]}
+        fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.")
+        with os.fdopen(fd, "w") as f:
+            json.dump(payload, f, indent=2, default=float)
+        os.replace(tmp, out)
+    return metrics
+
+
+@parser.wrap()
+def main(cfg: SimEvalConfig) -> None:
+    init_logging()
+    logging.info("evaluating %s on lvtg_sim/%s", cfg.controller, cfg.env.task)
+    run(cfg)
+
+
+if __name__ == "__main__":
+    main()

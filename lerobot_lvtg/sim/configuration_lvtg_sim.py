@@ -1,0 +1,111 @@
+"""`EnvConfig` of the simulated LVTG benchmark, registered with LeRobot as ``--env.type=lvtg_sim``.
+
+    lerobot-eval --env.type=lvtg_sim --env.task=fragile_grasp --policy.path=<ckpt>/pretrained_model \\
+        --eval.n_episodes=50 --eval.batch_size=1 --policy.device=cpu
+
+This module is imported when `lerobot_lvtg` is imported, so it stays cheap: MuJoCo and the env module
+are imported only in `create_envs` (each `AsyncVectorEnv` worker then builds its own renderer lazily).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from lerobot.configs import FeatureType, PolicyFeature
+from lerobot.envs.configs import EnvConfig
+from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
+
+from lerobot_lvtg.constants import TACTILE_LEFT, TACTILE_RIGHT
+
+# Single source of the task list and horizons (the task classes read their `max_steps` from here).
+SIM_TASK_EPISODE_LENGTH = {"fragile_grasp": 175, "wipe": 150, "pour": 175}
+SIM_FPS = 25
+TACTILE_RAW_SIZE = (128, 96)  # (w, h) of a simulated finger's raw camera frame
+TACTILE_ROI_SIZE = (64, 48)  # (w, h) of the rectified gel patch
+STATE_NAMES = ["hand_x", "hand_y", "hand_z", "gripper"]
+OBS_TYPES = ("pixels_agent_pos", "agent_pos")
+TACTILE_OUTPUTS = ("rectified", "raw")
+
+
+@EnvConfig.register_subclass("lvtg_sim")
+@dataclass
+class LVTGSimEnvConfig(EnvConfig):
+    """The simulated LVTG tasks (`lerobot_lvtg.sim.tasks`).
+
+    Args:
+        task: "fragile_grasp", "wipe" or "pour".
+        fps: Control rate; fixed by the simulator (25 Hz).
+        episode_length: Truncation horizon in steps (None: the task's own).
+        obs_type: "pixels_agent_pos" (front RGB + both tactile frames + joint state) or "agent_pos".
+        image_size: Height = width of the front (and wrist) RGB camera.
+        tactile: "rectified" (48x64 gel patch, calibrated with the sim fingers' calibration) or "raw"
+            (the 96x128 finger camera frame; rectify it in the policy preprocessor).
+        wrist: Also render a wrist camera (`observation.images.wrist`).
+        render_mode: Gym render mode ("rgb_array": the front camera, for LeRobot's eval videos).
+    """
+
+    task: str | None = "fragile_grasp"
+    fps: int = SIM_FPS
+    episode_length: int | None = None
+    obs_type: str = "pixels_agent_pos"
+    image_size: int = 96
+    tactile: str = "rectified"
+    wrist: bool = False
+    render_mode: str = "rgb_array"
+    features: dict[str, PolicyFeature] = field(
+        default_factory=lambda: {ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(4,))}
+    )
+    features_map: dict[str, str] = field(
+        default_factory=lambda: {
+            ACTION: ACTION,
+            "agent_pos": OBS_STATE,
+            "pixels/front": f"{OBS_IMAGES}.front",
+            "pixels/wrist": f"{OBS_IMAGES}.wrist",
+            f"pixels/{TACTILE_LEFT}": f"{OBS_IMAGES}.{TACTILE_LEFT}",
+            f"pixels/{TACTILE_RIGHT}": f"{OBS_IMAGES}.{TACTILE_RIGHT}",
+        }
+    )
+
+    def __post_init__(self):
+        if self.task not in SIM_TASK_EPISODE_LENGTH:
+            raise ValueError(f"`task` must be one of {sorted(SIM_TASK_EPISODE_LENGTH)}, got {self.task!r}")
+        if self.fps != SIM_FPS:
+            raise ValueError(f"`fps` of lvtg_sim is fixed by the simulator at {SIM_FPS}, got {self.fps}")
+        if self.obs_type not in OBS_TYPES:
+            raise ValueError(f"`obs_type` must be one of {list(OBS_TYPES)}, got {self.obs_type!r}")
+        if self.tactile not in TACTILE_OUTPUTS:
+            raise ValueError(f"`tactile` must be one of {list(TACTILE_OUTPUTS)}, got {self.tactile!r}")
+        if self.episode_length is not None and self.episode_length < 1:
+            raise ValueError(f"`episode_length` must be positive, got {self.episode_length}")
+        self.features["agent_pos"] = PolicyFeature(type=FeatureType.STATE, shape=(4,))
+        if self.obs_type == "pixels_agent_pos":
+            s = self.image_size
+            tw, th = TACTILE_ROI_SIZE if self.tactile == "rectified" else TACTILE_RAW_SIZE
+            self.features["pixels/front"] = PolicyFeature(type=FeatureType.VISUAL, shape=(s, s, 3))
+            if self.wrist:
+                self.features["pixels/wrist"] = PolicyFeature(type=FeatureType.VISUAL, shape=(s, s, 3))
+            for cam in (TACTILE_LEFT, TACTILE_RIGHT):
+                self.features[f"pixels/{cam}"] = PolicyFeature(type=FeatureType.VISUAL, shape=(th, tw, 3))
+
+    @property
+    def max_steps(self) -> int:
+        return self.episode_length or SIM_TASK_EPISODE_LENGTH[self.task]
+
+    @property
+    def gym_kwargs(self) -> dict:
+        return {
+            "obs_type": self.obs_type,
+            "image_size": self.image_size,
+            "tactile": self.tactile,
+            "wrist": self.wrist,
+            "render_mode": self.render_mode,
+            "episode_length": self.max_steps,
+            "max_episode_steps": self.max_steps,
+        }
+
+    def create_envs(self, n_envs: int, use_async_envs: bool = False):
+        """Register ``gym_lvtg_sim/<task>`` (imports MuJoCo) and build the vector env LeRobot's way."""
+        from lerobot_lvtg.sim.env import register_gym_envs
+
+        register_gym_envs()
+        return super().create_envs(n_envs, use_async_envs)

@@ -1,0 +1,227 @@
+"""Scripted controllers for the sim tasks: a touch-reading expert and the best touch-blind strategy.
+
+The experts are privileged scripts (they know where the object is, as a good vision system would), but the
+*force* they regulate comes only from touch: the pad normal/shear forces and the sponge displacement, which
+are exactly what the simulated gel images encode (imprint darkness ~ sqrt(F), imprint drag ~ shear, the
+sponge edge moving up the gel). The touch-blind baselines get the same privileged positions, and even the
+true object width, but must commit to a fixed squeeze or pressing depth: `tune_blind` picks the best such
+constant over a grid on tuning seeds disjoint from the evaluation seeds.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from lerobot_lvtg.sim.tasks import OPEN, FragileGraspTask, PourTask, SimTask, WipeTask
+
+REACH_STEPS = 15
+DESCEND_STEPS = 15
+FAST_CLOSE = 0.0015  # m per step, far from the object
+SLOW_ZONE = 0.003  # slow down this far before the (visible) object face: impacts break fragile objects
+
+
+class Controller:
+    """Base: produces absolute targets [x, y, z, grip] from the task's state each step."""
+
+    def __init__(self, task: SimTask, rng: np.random.Generator | None = None):
+        self.task = task
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+
+    def reset(self) -> None:
+        """Called after the task's reset."""
+
+    def act(self) -> np.ndarray:  # pragma: no cover - overridden
+        raise TypeError(f"{type(self).__name__} does not implement act()")
+
+
+class _GraspLiftScript(Controller):
+    """Reach, descend, close, lift: the shared structure of the grasping tasks' controllers."""
+
+    lift_height = 0.1
+    lift_steps = 30
+
+    def reset(self):
+        self.grip = OPEN
+        self.lift_start: int | None = None
+        self.contact_grip: float | None = None
+
+    def close_step(self, normal: np.ndarray) -> bool:
+        """One step of closing; return True when the grip is done (override)."""
+        raise TypeError  # pragma: no cover
+
+    def act(self):
+        task = self.task
+        t = task.state.step
+        prm = task.params
+        gz = task.grasp_height()
+        if t < REACH_STEPS:
+            f = (t + 1) / REACH_STEPS
+            return np.array([prm["x"] * f, prm["y"] * f, 0.0, OPEN], np.float32)
+        if t < REACH_STEPS + DESCEND_STEPS:
+            f = (t - REACH_STEPS + 1) / DESCEND_STEPS
+            return np.array([prm["x"], prm["y"], gz * f, OPEN], np.float32)
+        normal = task.physics.pad_normal_forces()
+        if self.lift_start is None:
+            if self.close_step(normal):
+                self.lift_start = t
+            z = gz
+        else:
+            self.hold_step(normal)
+            z = gz + self.lift_height * min(1.0, (t - self.lift_start + 1) / self.lift_steps)
+        return np.array([prm["x"], prm["y"], z, self.grip], np.float32)
+
+    def approach(self) -> bool:
+        """Close fast until SLOW_ZONE before the object face; True once inside the slow zone."""
+        face = self.task.params["width"] / 2
+        if self.grip > face + SLOW_ZONE:
+            self.grip = max(face + SLOW_ZONE, self.grip - FAST_CLOSE)
+            return False
+        return True
+
+    def hold_step(self, normal: np.ndarray) -> None:
+        """Grip adjustment while lifted and holding (override)."""
+
+
+class FragileGraspExpert(_GraspLiftScript):
+    """Close slowly until the weaker pad feels f* ~ U[1.4, 1.9] N (between mg/2mu and F_break), then lift."""
+
+    def reset(self):
+        super().reset()
+        self.f_target = float(self.rng.uniform(1.4, 1.9))
+
+    def close_step(self, normal):
+        if not self.approach():
+            return False
+        if normal.min() >= self.f_target:
+            return True
+        self.grip -= 0.0003 if normal.min() < 0.5 * self.f_target else 0.00015
+        return False
+
+
+class FixedSqueezeBlind(_GraspLiftScript):
+    """Touch-blind grasp: close to a fixed `squeeze` past the true object faces, slowly near contact."""
+
+    def __init__(self, task, rng=None, squeeze: float = 0.0025):
+        super().__init__(task, rng)
+        self.squeeze = float(squeeze)
+
+    def close_step(self, normal):
+        if not self.approach():
+            return False
+        target = self.task.params["width"] / 2 - self.squeeze
+        if self.grip <= target + 1e-9:
+            return True
+        self.grip = max(target, self.grip - 0.0003)
+        return False
+
+
+class PourExpert(FragileGraspExpert):
+    """Grasp gently (0.9-1.2 N), then tighten whenever the shear/normal ratio on a pad nears the friction
+    cone (incipient slip, what the gel shows as the imprint dragging down), capped below F_break."""
+
+    lift_height = 0.08
+    lift_steps = 20
+    SLIP_RATIO = 0.4  # of shear/normal; friction coefficient 0.8
+    FORCE_CAP = 3.4
+
+    def reset(self):
+        super().reset()
+        self.f_target = float(self.rng.uniform(0.9, 1.2))
+
+    def hold_step(self, normal):
+        touch = self.task.physics.touch()
+        ratio = float(np.max(touch.shear / np.maximum(touch.normal, 1e-3)))
+        if ratio > self.SLIP_RATIO and normal.max() < self.FORCE_CAP:
+            self.grip -= 0.0002
+
+
+class PourBlind(FixedSqueezeBlind):
+    lift_height = 0.08
+    lift_steps = 20
+
+
+class WipeExpert(Controller):
+    """Descend until the sponge touches, then stroke across the plate servoing the height so that the force
+    read from touch (sponge displacement on the gel x the sponge stiffness) stays at f* ~ U[1.7, 2.3] N."""
+
+    GAIN = 0.6  # fraction of the displacement error corrected per step
+
+    def reset(self):
+        self.f_target = float(self.rng.uniform(1.7, 2.3))
+        p = self.task.physics
+        self.z = float(p.data.qpos[p.qadr["hand_z"]])
+        self.x = self.task.STROKE[0]
+        self.contact = False
+        self.done = False
+
+    def act(self):
+        task: WipeTask = self.task  # type: ignore[assignment]
+        force = task.wipe_force()  # read from the sponge edge's position on the gel
+        grip = task.object_spec.half_size[1] - 0.001
+        y = task.params["plate_y"]
+        if self.done:
+            self.z += 0.003
+        elif not self.contact:
+            self.z -= 0.002
+            self.contact = force > 0.3
+        else:
+            self.z -= self.GAIN * (self.f_target - force) / task.SPONGE_K
+            self.x += (task.STROKE[1] - task.STROKE[0]) / task.STROKE_STEPS
+            if self.x >= task.STROKE[1]:
+                self.x = task.STROKE[1]
+                self.done = True
+        return np.array([self.x, y, self.z, grip], np.float32)
+
+
+class WipeBlind(Controller):
+    """Touch-blind wiping: press to a fixed depth `press` below the plate's *nominal* height, stroke, lift."""
+
+    def __init__(self, task, rng=None, press: float = 0.005):
+        super().__init__(task, rng)
+        self.press = float(press)
+
+    def reset(self):
+        task: WipeTask = self.task  # type: ignore[assignment]
+        p = task.physics
+        self.z = float(p.data.qpos[p.qadr["hand_z"]])
+        from lerobot_lvtg.sim.scene import HAND_START_Z
+
+        self.z_press = task.NOMINAL_TOP + task.sponge_bottom_offset() - self.press - HAND_START_Z
+        self.x = task.STROKE[0]
+        self.done = False
+
+    def act(self):
+        task: WipeTask = self.task  # type: ignore[assignment]
+        grip = task.object_spec.half_size[1] - 0.001
+        if self.done:
+            self.z += 0.003
+        elif self.z > self.z_press + 1e-9:
+            self.z = max(self.z_press, self.z - 0.002)
+        else:
+            self.x += (task.STROKE[1] - task.STROKE[0]) / task.STROKE_STEPS
+            if self.x >= task.STROKE[1]:
+                self.x = task.STROKE[1]
+                self.done = True
+        return np.array([self.x, task.params["plate_y"], self.z, grip], np.float32)
+
+
+EXPERTS: dict[str, type[Controller]] = {
+    FragileGraspTask.name: FragileGraspExpert,
+    WipeTask.name: WipeExpert,
+    PourTask.name: PourExpert,
+}
+BLIND: dict[str, tuple[type[Controller], str, tuple[float, ...]]] = {
+    # task: (controller, parameter name, grid searched by `tune_blind`)
+    FragileGraspTask.name: (FixedSqueezeBlind, "squeeze", tuple(np.round(np.arange(0.001, 0.0071, 0.0005), 5))),
+    WipeTask.name: (WipeBlind, "press", tuple(np.round(np.arange(0.002, 0.0161, 0.001), 5))),
+    PourTask.name: (PourBlind, "squeeze", tuple(np.round(np.arange(0.001, 0.0091, 0.0005), 5))),
+}
+
+
+def make_expert(task: SimTask, rng: np.random.Generator | None = None) -> Controller:
+    return EXPERTS[task.name](task, rng)
+
+
+def make_blind(task: SimTask, value: float, rng: np.random.Generator | None = None) -> Controller:
+    cls, param, _ = BLIND[task.name]
+    return cls(task, rng, **{param: value})

@@ -1,0 +1,84 @@
+"""The scripted sim expert as a LeRobot `Teleoperator` (type ``lvtg_sim_expert``)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from lerobot.teleoperators.teleoperator import Teleoperator
+
+from lerobot_lvtg.sim.config_lvtg_sim_expert import LVTGSimExpertConfig
+from lerobot_lvtg.sim.lvtg_sim_robot import ACTION_KEYS, connected_sim
+
+
+class LVTGSimExpert(Teleoperator):
+    """Reads the privileged state of the `lvtg_sim` robot with the same id and returns the scripted action.
+
+    The robot need not be connected when this connects (`lerobot-record` connects the teleop first); the
+    sim is looked up at the first `get_action`.
+    """
+
+    config_class = LVTGSimExpertConfig
+    name = "lvtg_sim_expert"
+
+    def __init__(self, config: LVTGSimExpertConfig):
+        super().__init__(config)
+        self.config = config
+        self._connected = False
+        self._controller = None
+        self._episode = -1
+
+    @property
+    def action_features(self) -> dict:
+        return dict.fromkeys(ACTION_KEYS, float)
+
+    @property
+    def feedback_features(self) -> dict:
+        return {}
+
+    @property
+    def is_connected(self) -> bool:
+        return self._connected
+
+    @property
+    def is_calibrated(self) -> bool:
+        return True
+
+    def calibrate(self) -> None:
+        """Nothing to calibrate."""
+
+    def configure(self) -> None:
+        """Nothing to configure."""
+
+    def connect(self, calibrate: bool = True) -> None:
+        self._connected = True
+
+    def get_action(self) -> dict[str, float]:
+        from lerobot_lvtg.sim.experts import BLIND, make_blind, make_expert
+
+        if not self._connected:
+            raise RuntimeError(f"{self} is not connected")
+        robot = connected_sim(self.config.id)
+        if robot.episode_done:
+            # The robot starts the next episode on the next action; plan for that one.
+            robot.send_action_reset()
+        if robot.episode != self._episode:
+            task = robot.env.task
+            rng = np.random.default_rng([self.config.seed, robot.episode])
+            if self.config.controller == "expert":
+                self._controller = make_expert(task, rng)
+            else:
+                grid = BLIND[task.name][2]
+                value = self.config.blind_value if self.config.blind_value is not None else grid[len(grid) // 2]
+                self._controller = make_blind(task, value, rng)
+            self._controller.reset()
+            self._episode = robot.episode
+        action = self._controller.act()
+        return {k: float(v) for k, v in zip(ACTION_KEYS, action, strict=True)}
+
+    def send_feedback(self, feedback: dict[str, Any]) -> None:
+        """The sim expert takes no feedback."""
+
+    def disconnect(self) -> None:
+        self._connected = False
+        self._controller = None

@@ -1,0 +1,96 @@
+"""Running scripted controllers in the sim: one episode to arrays, batches of outcomes, blind tuning."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from lerobot_lvtg.sim.env import LVTGSimEnv
+from lerobot_lvtg.sim.experts import BLIND, make_blind, make_expert
+
+
+@dataclass
+class EpisodeResult:
+    """Outcome of one episode (the paper's per-trial metrics)."""
+
+    seed: int
+    success: bool
+    steps: int
+    slip_count: int
+    damage_count: int
+    failure: str
+    params: dict = field(default_factory=dict)
+
+    @property
+    def duration_s(self) -> float:
+        from lerobot_lvtg.sim.configuration_lvtg_sim import SIM_FPS
+
+        return self.steps / SIM_FPS
+
+
+def make_controller(env: LVTGSimEnv, controller: str, seed: int, blind_value: float | None = None):
+    rng = np.random.default_rng([seed, 7])
+    if controller == "expert":
+        return make_expert(env.task, rng)
+    if controller == "blind":
+        if blind_value is None:
+            raise ValueError("the blind controller needs `blind_value` (see `tune_blind`)")
+        return make_blind(env.task, blind_value, rng)
+    raise ValueError(f"`controller` must be 'expert' or 'blind', got {controller!r}")
+
+
+def run_episode(env: LVTGSimEnv, controller: str, seed: int, blind_value: float | None = None,
+                record: bool = False) -> tuple[EpisodeResult, dict | None]:  # fmt: skip
+    """Run one scripted episode; with `record`, also return the frames (observation before each action).
+
+    Returns:
+        The result, and (if `record`) `{"agent_pos": (T, 4), "action": (T, 4), "pixels": {cam: (T, H, W, 3)}}`.
+    """
+    obs, info = env.reset(seed=seed)
+    ctl = make_controller(env, controller, seed, blind_value)
+    ctl.reset()
+    states, actions, pixels = [], [], []
+    while True:
+        action = ctl.act()
+        if record:
+            states.append(obs["agent_pos"])
+            actions.append(np.asarray(action, np.float32))
+            pixels.append(obs.get("pixels", {}))
+        obs, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            break
+    result = EpisodeResult(
+        seed=seed, success=bool(info["is_success"]), steps=int(info["step"]), slip_count=info["slip_count"],
+        damage_count=info["damage_count"], failure=info["failure"], params=dict(env.task.params),
+    )  # fmt: skip
+    if not record:
+        return result, None
+    frames = {"agent_pos": np.stack(states), "action": np.stack(actions)}
+    if pixels and pixels[0]:
+        frames["pixels"] = {k: np.stack([p[k] for p in pixels]) for k in pixels[0]}
+    return result, frames
+
+
+def run_episodes(task: str, controller: str, seeds, blind_value: float | None = None) -> list[EpisodeResult]:
+    """Outcomes of a controller over seeds, without rendering (state-only env: fast)."""
+    env = LVTGSimEnv(task, obs_type="agent_pos")
+    try:
+        return [run_episode(env, controller, int(s), blind_value)[0] for s in seeds]
+    finally:
+        env.close()
+
+
+def tune_blind(task: str, seeds) -> tuple[float, dict[float, float]]:
+    """The best touch-blind constant (squeeze / pressing depth) over its grid on `seeds`.
+
+    Returns:
+        The best value and the success rate of every grid value.
+    """
+    grid = BLIND[task][2]
+    rates = {}
+    for value in grid:
+        results = run_episodes(task, "blind", seeds, blind_value=float(value))
+        rates[float(value)] = float(np.mean([r.success for r in results]))
+    best = max(rates, key=lambda v: (rates[v], -abs(v - grid[len(grid) // 2])))
+    return best, rates

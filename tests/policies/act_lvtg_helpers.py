@@ -1,0 +1,68 @@
+"""Shared builders for the act_lvtg tests: tiny configs and batches from the synthetic dataset's features."""
+
+from __future__ import annotations
+
+import torch
+from lerobot.configs import FeatureType
+from lerobot.policies.act.configuration_act import ACTConfig
+from lerobot.utils.constants import ACTION, OBS_STATE
+from lerobot.utils.feature_utils import dataset_to_policy_features
+
+from lerobot_lvtg.datasets.synthetic import (
+    FRONT_KEY,
+    TACTILE_LEFT_KEY,
+    TACTILE_RIGHT_KEY,
+    SyntheticLVTGSpec,
+    synthetic_features,
+)
+from lerobot_lvtg.policies.act_lvtg.configuration_act_lvtg import ACTLVTGConfig
+
+TINY = {
+    "device": "cpu",
+    "push_to_hub": False,
+    "pretrained_backbone_weights": None,
+    "dim_model": 32,
+    "n_heads": 2,
+    "dim_feedforward": 64,
+    "n_encoder_layers": 1,
+    "n_decoder_layers": 1,
+    "n_vae_encoder_layers": 1,
+    "latent_dim": 8,
+    "chunk_size": 5,
+    "n_action_steps": 5,
+}
+TACTILE_KEYS = [TACTILE_LEFT_KEY, TACTILE_RIGHT_KEY]
+
+
+def policy_features(spec: SyntheticLVTGSpec | None = None, drop: tuple[str, ...] = ()):
+    features = dataset_to_policy_features(synthetic_features(spec or SyntheticLVTGSpec()))
+    return {k: v for k, v in features.items() if k not in drop}
+
+
+def with_features(cfg, features):
+    cfg.output_features = {k: ft for k, ft in features.items() if ft.type is FeatureType.ACTION}
+    cfg.input_features = {k: ft for k, ft in features.items() if ft.type is not FeatureType.ACTION}
+    return cfg
+
+
+def tiny_lvtg_config(features=None, **overrides) -> ACTLVTGConfig:
+    return with_features(ACTLVTGConfig(**{**TINY, **overrides}), features or policy_features())
+
+
+def tiny_act_config(features) -> ACTConfig:
+    return with_features(ACTConfig(**TINY), features)
+
+
+def random_batch(batch_size: int = 3, chunk: int = 5, seed: int = 0, spec: SyntheticLVTGSpec | None = None):
+    spec = spec or SyntheticLVTGSpec()
+    g = torch.Generator().manual_seed(seed)
+    th, tw = spec.tactile_size
+    rh, rw = spec.rgb_size
+    return {
+        FRONT_KEY: torch.rand(batch_size, 3, rh, rw, generator=g),
+        TACTILE_LEFT_KEY: torch.rand(batch_size, 3, th, tw, generator=g),
+        TACTILE_RIGHT_KEY: torch.rand(batch_size, 3, th, tw, generator=g),
+        OBS_STATE: torch.randn(batch_size, 7, generator=g),
+        ACTION: torch.randn(batch_size, chunk, 7, generator=g),
+        "action_is_pad": torch.zeros(batch_size, chunk, dtype=torch.bool),
+    }

@@ -1,0 +1,45 @@
+"""`configs/policy/`: the paper's three variants and their CPU profiles, read by LeRobot's own parser."""
+
+import sys
+from pathlib import Path
+
+import pytest
+from lerobot.configs import parser
+from lerobot.configs.train import TrainPipelineConfig
+
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs" / "policy"
+VARIANTS = {"vision": "none", "raw": "raw", "pretrained": "pretrained"}
+
+
+@parser.wrap()
+def _parse(cfg: TrainPipelineConfig) -> TrainPipelineConfig:
+    return cfg
+
+
+def _load(monkeypatch, name: str, *extra: str) -> TrainPipelineConfig:
+    # Exactly what `lerobot-train --config_path=... --dataset.repo_id=...` parses (parser.wrap, sys.argv).
+    argv = ["lerobot-train", f"--config_path={CONFIG_DIR / name}", "--dataset.repo_id=local/x", *extra]
+    monkeypatch.setattr(sys, "argv", argv)
+    return _parse()
+
+
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_paper_variant_has_the_papers_hyperparameters(monkeypatch, variant):
+    cfg = _load(monkeypatch, f"act_lvtg_{variant}.json", "--policy.tactile_encoder_path=outputs/encoder")
+    p = cfg.policy
+    assert p.type == "act_lvtg" and p.tactile_mode == VARIANTS[variant]
+    # Training-details table of the paper: H=48, hidden 512, lr 4e-5, wd 1e-4, batch 64, beta 10, 640x480.
+    assert (p.chunk_size, p.n_action_steps, p.dim_model) == (48, 48, 512)
+    assert (p.optimizer_lr, p.optimizer_lr_backbone, p.optimizer_weight_decay) == (4e-5, 4e-5, 1e-4)
+    assert (cfg.batch_size, p.kl_weight, p.input_image_size) == (64, 10.0, [480, 640])
+    # Offline-safe: no ImageNet download, no Hub push.
+    assert p.pretrained_backbone_weights is None and p.push_to_hub is False
+
+
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_cpu_profile_is_small_and_cli_overridable(monkeypatch, variant):
+    cfg = _load(monkeypatch, f"act_lvtg_{variant}_cpu.json", "--steps=7", "--policy.tactile_encoder_path=enc")
+    p = cfg.policy
+    assert p.tactile_mode == VARIANTS[variant] and p.device == "cpu"
+    assert p.dim_model <= 64 and p.n_encoder_layers == 1 and cfg.num_workers == 0
+    assert cfg.steps == 7  # the command line wins over the file

@@ -1,0 +1,192 @@
+"""`act_lvtg` model: parity with LeRobot's ACT, the raw tactile branch, diagnostics, config errors."""
+
+import copy
+
+import pytest
+import torch
+from act_lvtg_helpers import (
+    TACTILE_KEYS,
+    policy_features,
+    random_batch,
+    tiny_act_config,
+    tiny_lvtg_config,
+)
+from lerobot.policies.act.modeling_act import ACTPolicy
+from lerobot.utils.constants import ACTION
+
+from lerobot_lvtg.datasets.synthetic import FRONT_KEY, TACTILE_LEFT_KEY, TACTILE_RIGHT_KEY
+from lerobot_lvtg.policies.act_lvtg.modeling_act_lvtg import ACTLVTGPolicy
+
+
+def _both(seed=0):
+    torch.manual_seed(seed)
+    ours = ACTLVTGPolicy(tiny_lvtg_config(tactile_mode="none"))
+    torch.manual_seed(seed)
+    ref = ACTPolicy(tiny_act_config(policy_features(drop=tuple(TACTILE_KEYS))))
+    return ours, ref
+
+
+def test_none_mode_is_lerobot_act():
+    ours, ref = _both()
+    # Same seed, same parameters: the tactile keys neither build modules nor consume random numbers.
+    ours_sd, ref_sd = ours.state_dict(), ref.state_dict()
+    assert ours_sd.keys() == ref_sd.keys()
+    for key in ref_sd:
+        assert torch.equal(ours_sd[key], ref_sd[key]), key
+    batch = random_batch()
+    ours.eval(), ref.eval()
+    assert torch.equal(ours.predict_action_chunk(batch), ref.predict_action_chunk(batch))
+    # Training loss (VAE sampling and dropout drawn from the same seed) is the same number.
+    ours.train(), ref.train()
+    torch.manual_seed(1)
+    loss_ours, parts_ours = ours.forward(batch)
+    torch.manual_seed(1)
+    loss_ref, parts_ref = ref.forward(batch)
+    assert torch.equal(loss_ours, loss_ref) and parts_ours == parts_ref
+
+
+def test_none_mode_loads_act_weights_strictly():
+    ours, _ = _both(seed=0)
+    _, ref = _both(seed=5)
+    ours.load_state_dict(ref.state_dict(), strict=True)
+    batch = random_batch(seed=3)
+    ours.eval(), ref.eval()
+    assert torch.equal(ours.select_action(batch), ref.select_action(batch))
+
+
+def test_image_features_exclude_tactile():
+    cfg = tiny_lvtg_config(tactile_mode="raw")
+    assert list(cfg.image_features) == [FRONT_KEY]
+    assert list(cfg.tactile_features) == [TACTILE_LEFT_KEY, TACTILE_RIGHT_KEY]
+
+
+@pytest.mark.parametrize("tokens", ["pooled", "feature_map"])
+@pytest.mark.parametrize("shared", [True, False], ids=["shared", "per_finger"])
+def test_raw_mode_adds_tactile_tokens_that_matter(tokens, shared):
+    torch.manual_seed(0)
+    policy = ACTLVTGPolicy(
+        tiny_lvtg_config(tactile_mode="raw", tactile_tokens=tokens, tactile_shared_backbone=shared)
+    )
+    batch = random_batch()
+    # Count the encoder's sequence with a hook: ACT's tokens (latent, state, 2x2 RGB cells) plus ours.
+    seen = {}
+    policy.model.encoder.register_forward_hook(lambda m, a, out: seen.update(S=out.shape[0]))
+    policy.eval()
+    chunk = policy.predict_action_chunk(batch)
+    # 48x64 tactile -> 2x2 layer-4 cells per finger; pooled -> one token per finger.
+    per_finger = 4 if tokens == "feature_map" else 1
+    assert seen["S"] == 1 + 1 + 4 + 2 * per_finger
+    assert chunk.shape == (3, 5, 7)
+    # Changing only the touch changes the actions; gradients reach the tactile backbone.
+    other = dict(batch, **{TACTILE_LEFT_KEY: torch.rand_like(batch[TACTILE_LEFT_KEY])})
+    assert not torch.allclose(policy.predict_action_chunk(other), chunk)
+    policy.train()
+    loss, _ = policy.forward(batch)
+    loss.backward()
+    grads = [p.grad for p in policy.model.tactile_branch.backbones.parameters() if p.requires_grad]
+    assert any(g is not None and g.abs().sum() > 0 for g in grads)
+
+
+def test_tactile_streams_of_different_sizes():
+    features = policy_features()
+    from lerobot.configs.types import PolicyFeature
+
+    features[TACTILE_RIGHT_KEY] = PolicyFeature(type=features[TACTILE_RIGHT_KEY].type, shape=(3, 96, 80))
+    policy = ACTLVTGPolicy(tiny_lvtg_config(features, tactile_mode="raw", tactile_tokens="feature_map"))
+    batch = random_batch()
+    batch[TACTILE_RIGHT_KEY] = torch.rand(3, 3, 96, 80)
+    policy.eval()
+    assert policy.predict_action_chunk(batch).shape == (3, 5, 7)
+
+
+def test_raw_input_norm_uses_the_streams_own_statistics():
+    torch.manual_seed(0)
+    policy = ACTLVTGPolicy(tiny_lvtg_config(tactile_mode="raw"))
+    policy.train()
+    batches = [random_batch(seed=s) for s in range(3)]
+    for b in batches:
+        b[TACTILE_LEFT_KEY] = b[TACTILE_LEFT_KEY] * 0.2 + 0.1  # a dark gel, nothing like ImageNet
+        policy.forward(b)
+    norm = policy.model.tactile_branch.input_norm[0]
+    pixels = torch.cat([b[TACTILE_LEFT_KEY] for b in batches]).transpose(0, 1).reshape(3, -1).double()
+    torch.testing.assert_close(norm.mean, pixels.mean(1))
+    torch.testing.assert_close((norm.m2 / (norm.count - 1)).sqrt(), pixels.std(1))
+
+
+def test_diagnostics_zero_and_shuffle():
+    torch.manual_seed(0)
+    cfg = tiny_lvtg_config(tactile_mode="raw")
+    policy = ACTLVTGPolicy(cfg)
+    policy.eval()
+    batch = random_batch(batch_size=4)
+    normal = policy.predict_action_chunk(batch)
+    cfg.tactile_diagnostic = "zero"
+    zeroed = policy.predict_action_chunk(batch)
+    # Zeroing touch = feeding zero tactile tokens: independent of the tactile images.
+    other = dict(batch, **{k: torch.rand_like(batch[k]) for k in TACTILE_KEYS})
+    assert torch.equal(policy.predict_action_chunk(other), zeroed)
+    assert not torch.allclose(zeroed, normal)
+    cfg.tactile_diagnostic = "shuffle"
+    torch.manual_seed(3)
+    shift = int(torch.randint(1, 4, (1,)))
+    torch.manual_seed(3)
+    shuffled = policy.predict_action_chunk(batch)
+    # Shuffling = each sample gets another sample's touch: same as rolling the tactile images.
+    cfg.tactile_diagnostic = "none"
+    rolled = dict(batch, **{k: batch[k].roll(shift, dims=0) for k in TACTILE_KEYS})
+    torch.testing.assert_close(shuffled, policy.predict_action_chunk(rolled))
+    # Training is never ablated (a copy, since a training step updates the input statistics).
+    twin = copy.deepcopy(policy)
+    policy.train(), twin.train()
+    cfg.tactile_diagnostic = "zero"
+    torch.manual_seed(4)
+    loss_a, _ = policy.forward(batch)
+    twin.config.tactile_diagnostic = "none"
+    torch.manual_seed(4)
+    loss_b, _ = twin.forward(batch)
+    assert torch.equal(loss_a, loss_b)
+
+
+def test_vector_tactile_key_is_rejected_naming_it():
+    from lerobot.configs import FeatureType
+    from lerobot.configs.types import PolicyFeature
+
+    features = policy_features()
+    features["observation.images.tactile_force"] = PolicyFeature(type=FeatureType.STATE, shape=(6,))
+    with pytest.raises(ValueError, match="observation.images.tactile_force"):
+        ACTLVTGPolicy(tiny_lvtg_config(features, tactile_mode="raw"))
+    features = policy_features()
+    features["observation.tactile"] = PolicyFeature(type=FeatureType.STATE, shape=(16,))
+    with pytest.raises(ValueError, match=r"'observation.tactile'.*3-channel image"):
+        ACTLVTGPolicy(tiny_lvtg_config(features, tactile_mode="raw", tactile_keys=["observation.tactile"]))
+
+
+def test_missing_tactile_keys_are_errors_naming_them():
+    no_touch = policy_features(drop=tuple(TACTILE_KEYS))
+    with pytest.raises(ValueError, match="observation.images.tactile"):
+        ACTLVTGPolicy(tiny_lvtg_config(no_touch, tactile_mode="raw"))
+    with pytest.raises(ValueError, match="'observation.images.tactile_middle'.*absent from the dataset"):
+        ACTLVTGPolicy(
+            tiny_lvtg_config(
+                tactile_mode="raw", tactile_keys=[TACTILE_LEFT_KEY, "observation.images.tactile_middle"]
+            )
+        )
+
+
+def test_config_errors_name_the_field():
+    from lerobot_lvtg.policies.act_lvtg.configuration_act_lvtg import ACTLVTGConfig
+
+    with pytest.raises(ValueError, match="tactile_encoder_path"):
+        ACTLVTGPolicy(tiny_lvtg_config(tactile_mode="pretrained"))
+    with pytest.raises(ValueError, match="tactile_mode"):
+        ACTLVTGConfig(tactile_mode="touchy", device="cpu")
+    with pytest.raises(ValueError, match="observation.images.front.*input_image_size"):
+        ACTLVTGPolicy(tiny_lvtg_config(input_image_size=[480, 640]))
+
+
+def test_action_keys_untouched():
+    # The batch keeps ACT's own contract: actions in, (B, chunk, action_dim) out.
+    policy = ACTLVTGPolicy(tiny_lvtg_config(tactile_mode="raw"))
+    batch = random_batch()
+    loss, parts = policy.forward(batch)
+    assert set(parts) == {"l1_loss", "kld_loss"} and batch[ACTION].shape == (3, 5, 7)

@@ -1,0 +1,155 @@
+"""`act_lvtg` "pretrained" mode: the frozen LVTG encoder's embeddings as extra tokens."""
+
+import copy
+
+import pytest
+import torch
+from act_lvtg_helpers import TACTILE_KEYS, random_batch, tiny_lvtg_config
+from lerobot.utils.constants import OBS_STATE
+
+from lerobot_lvtg.datasets.synthetic import FRONT_KEY, TACTILE_LEFT_KEY
+from lerobot_lvtg.encoder.configuration_lvtg_encoder import LVTGEncoderConfig
+from lerobot_lvtg.encoder.modeling_lvtg_encoder import LVTGEncoder
+from lerobot_lvtg.policies.act_lvtg.modeling_act_lvtg import ACTLVTGPolicy
+from lerobot_lvtg.policies.act_lvtg.steps_act_lvtg import raw_input_key
+
+
+def _save_encoder(path, **overrides):
+    torch.manual_seed(0)
+    cfg = LVTGEncoderConfig(
+        **{"visual_key": FRONT_KEY, "tactile_keys": TACTILE_KEYS, "embed_dim": 16, **overrides}
+    )
+    encoder = LVTGEncoder(cfg, load_backbone_weights=False)
+    d = cfg.state_dim
+    encoder.set_normalization(state_mean=torch.linspace(-1, 1, d), state_std=torch.full((d,), 2.0))
+    encoder.save_pretrained(path)
+    return encoder
+
+
+@pytest.fixture(scope="module")
+def encoder_dir(tmp_path_factory):
+    path = tmp_path_factory.mktemp("lvtg_encoder")
+    _save_encoder(path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def pretrained_policy(encoder_dir):
+    """One policy for the read-only tests (building ResNets is the slow part); copy it to modify it."""
+    torch.manual_seed(0)
+    return ACTLVTGPolicy(tiny_lvtg_config(tactile_mode="pretrained", tactile_encoder_path=str(encoder_dir)))
+
+
+def _with_raw_inputs(batch):
+    # What the preprocessor's `lvtg_keep_raw_inputs` step adds (tested in test_act_lvtg_processor.py).
+    return {**batch, raw_input_key(FRONT_KEY): batch[FRONT_KEY], raw_input_key(OBS_STATE): batch[OBS_STATE]}
+
+
+def test_pretrained_tokens_are_the_frozen_embeddings(encoder_dir, pretrained_policy):
+    policy = pretrained_policy
+    assert policy.config.tactile_encoder_config["embed_dim"] == 16  # recorded for offline reloading
+    branch = policy.model.tactile_branch
+    batch = _with_raw_inputs(random_batch())
+    policy.eval()
+    tokens, pos, is_tactile = branch(batch)
+    # Independent expectation: the saved encoder, loaded on its own, then the branch's projections.
+    reference = LVTGEncoder.from_pretrained(encoder_dir).eval()
+    t = reference.encode_tactile({k: batch[k] for k in TACTILE_KEYS}, batch[OBS_STATE])
+    v = reference.encode_visual(batch[FRONT_KEY])
+    torch.testing.assert_close(tokens[0], branch.tactile_proj(t))
+    torch.testing.assert_close(tokens[1], branch.visual_proj(v))
+    assert tokens.shape == (2, 3, 32) and pos.shape == (2, 1, 32) and is_tactile.tolist() == [True, False]
+
+
+def test_encoder_is_frozen_and_gets_no_gradient(pretrained_policy):
+    policy = copy.deepcopy(pretrained_policy)
+    encoder = policy.model.tactile_branch.encoder
+    before = copy.deepcopy(encoder.state_dict())
+    optimizer = torch.optim.AdamW(policy.parameters(), lr=1e-2)
+    policy.train()
+    assert not encoder.training  # stays in eval mode: no batch-norm statistics update
+    loss, _ = policy.forward(_with_raw_inputs(random_batch()))
+    loss.backward()
+    optimizer.step()
+    assert all(p.grad is None for p in encoder.parameters())
+    assert not any(p.requires_grad for p in encoder.parameters())
+    for key, value in encoder.state_dict().items():
+        assert torch.equal(value, before[key]), key
+    assert policy.model.tactile_branch.tactile_proj.weight.grad is not None
+
+
+def test_checkpoint_reload_never_reads_the_encoder_path(pretrained_policy, tmp_path):
+    policy = pretrained_policy
+    policy.save_pretrained(tmp_path / "ckpt")
+    # Point the saved config at a Hub id that cannot be fetched offline: loading must not try.
+    import json
+
+    config_file = tmp_path / "ckpt" / "config.json"
+    saved = json.loads(config_file.read_text())
+    saved["tactile_encoder_path"] = "nobody/does-not-exist"
+    config_file.write_text(json.dumps(saved))
+    loaded = ACTLVTGPolicy.from_pretrained(tmp_path / "ckpt")
+    batch = _with_raw_inputs(random_batch())
+    policy.eval()
+    torch.testing.assert_close(loaded.predict_action_chunk(batch), policy.predict_action_chunk(batch))
+
+
+def test_feature_map_tokens_and_no_visual_token(encoder_dir):
+    policy = ACTLVTGPolicy(
+        tiny_lvtg_config(
+            tactile_mode="pretrained",
+            tactile_encoder_path=str(encoder_dir),
+            tactile_tokens="feature_map",
+            tactile_use_visual_embedding=False,
+        )
+    )
+    tokens, pos, is_tactile = policy.model.tactile_branch(_with_raw_inputs(random_batch()))
+    # One t token + 2x2 layer-4 cells of each 48x64 finger.
+    assert tokens.shape[0] == 1 + 2 * 4 and bool(is_tactile.all())
+
+
+def test_feature_cache_matches_uncached(pretrained_policy):
+    policy = copy.deepcopy(pretrained_policy)
+    branch = policy.model.tactile_branch
+    branch.cache_features = True
+    batch = _with_raw_inputs(random_batch())
+    batch["index"] = torch.tensor([10, 11, 12])
+    policy.train()
+    calls = []
+    original = branch._embed
+    branch._embed = lambda b: calls.append(len(b[OBS_STATE])) or original(b)
+    first = branch.embeddings(batch)
+    # A batch that shares two frames and brings one new one: only the new one is encoded.
+    shuffled = {k: (v[[2, 0, 1]] if isinstance(v, torch.Tensor) and v.ndim else v) for k, v in batch.items()}
+    shuffled["index"] = torch.tensor([12, 10, 99])
+    second = branch.embeddings(shuffled)
+    assert calls == [3, 1]
+    torch.testing.assert_close(second[:2], first[[2, 0]])
+    branch._embed = original
+    torch.testing.assert_close(second, branch._embed(shuffled))
+
+
+def test_encoder_with_other_tactile_keys_is_rejected_naming_the_key(tmp_path):
+    _save_encoder(tmp_path / "enc", tactile_keys=[TACTILE_LEFT_KEY])
+    cfg = tiny_lvtg_config(tactile_mode="pretrained", tactile_encoder_path=str(tmp_path / "enc"))
+    with pytest.raises(ValueError, match="observation.images.tactile_right"):
+        ACTLVTGPolicy(cfg)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "config_kw", "match"),
+    [
+        ({}, {"tactile_embed_dim": 256}, "embed_dim=16"),
+        ({"state_dim": 6}, {}, r"observation.state.*size 6"),
+        ({"visual_key": "observation.images.wrist"}, {}, "observation.images.wrist"),
+    ],
+    ids=["embed_dim", "state_dim", "visual_key"],
+)
+def test_mismatched_encoder_config_is_rejected_naming_the_key(overrides, config_kw, match):
+    # The same checks run when a checkpoint rebuilds its encoder from the recorded config.
+    enc_cfg = LVTGEncoderConfig(
+        **{"visual_key": FRONT_KEY, "tactile_keys": TACTILE_KEYS, "embed_dim": 16, **overrides}
+    )
+    cfg = tiny_lvtg_config(tactile_mode="pretrained", tactile_encoder_config=enc_cfg.to_dict(), **config_kw)
+    with pytest.raises(ValueError, match=match):
+        ACTLVTGPolicy(cfg)
