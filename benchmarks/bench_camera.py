@@ -52,9 +52,11 @@ class SimulatedDevice:
         return self.opened
 
     def get(self, prop):
-        return {cv2.CAP_PROP_FRAME_WIDTH: WIDTH, cv2.CAP_PROP_FRAME_HEIGHT: HEIGHT, cv2.CAP_PROP_FPS: SOURCE_FPS}.get(
-            prop, 0.0
-        )
+        return {
+            cv2.CAP_PROP_FRAME_WIDTH: WIDTH,
+            cv2.CAP_PROP_FRAME_HEIGHT: HEIGHT,
+            cv2.CAP_PROP_FPS: SOURCE_FPS,
+        }.get(prop, 0.0)
 
     def set(self, prop, value):
         return value == self.get(prop)
@@ -143,7 +145,9 @@ def processing_ms(camera, frames: list[np.ndarray], repeats: int = 200) -> float
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--duration", type=float, default=4.0, help="seconds per camera and round")
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--all-cores", action="store_true", help="do not pin the process to one core")
@@ -165,7 +169,9 @@ def main() -> None:
     common = {"index_or_path": 0, "fps": SOURCE_FPS, "width": WIDTH, "height": HEIGHT, "warmup_s": 0}
     cameras = {
         "opencv (baseline)": lambda: OpenCVCamera(OpenCVCameraConfig(**common)),
-        "lvtg rectified": lambda: LVTGCamera(LVTGCameraConfig(**common, calibration_path=cal_path, drift_threshold=None)),
+        "lvtg rectified": lambda: LVTGCamera(
+            LVTGCameraConfig(**common, calibration_path=cal_path, drift_threshold=None)
+        ),
         "lvtg enhanced": lambda: LVTGCamera(
             LVTGCameraConfig(**common, calibration_path=cal_path, output="enhanced", drift_threshold=None)
         ),
@@ -181,8 +187,11 @@ def main() -> None:
             finally:
                 camera.disconnect()
 
-    rgb_frames = [cv2.cvtColor(f, cv2.COLOR_BGR2RGB) for f in SimulatedDevice.frames]
-    results = {"source": f"{WIDTH}x{HEIGHT} @ {SOURCE_FPS} FPS", "pinned_one_core": not args.all_cores, "cameras": {}}
+    results = {
+        "source": f"{WIDTH}x{HEIGHT} @ {SOURCE_FPS} FPS",
+        "pinned_one_core": not args.all_cores,
+        "cameras": {},
+    }
     base_latency = statistics.median(r["latency_ms_median"] for r in rounds["opencv (baseline)"])
     for name, runs in rounds.items():
         summary = {
@@ -196,7 +205,6 @@ def main() -> None:
             summary["output_shape"] = list(camera._postprocess_image(SimulatedDevice.frames[0]).shape)
             summary["processing_ms_median"] = processing_ms(camera, SimulatedDevice.frames)
         results["cameras"][name] = summary
-    del rgb_frames
 
     header = f"{'camera':<18} | {'output':>12} | {'delivered':>9} | {'FPS':>6} | {'lat. med':>8} | {'lat. p95':>8} | {'added':>6} | {'proc.':>6}"
     print(f"\nSource {results['source']}, {args.rounds} rounds x {args.duration:.0f} s, "

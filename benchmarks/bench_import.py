@@ -3,7 +3,9 @@
 Baselines, measured in the same run: just reading and deserialising every message of the bag with
 `rosbags` (what any converter has to do), and just reading every frame of the HDF5 file with h5py. The
 table gives the median over repeats of the wall time, frames per second and the ratio to the baseline.
-The import itself also encodes PNG frames (tactile, lossless) and, with video, AV1 (RGB).
+The import itself also encodes PNG frames (tactile, lossless) and, with video, AV1 (RGB); profiling shows
+that LeRobot's PNG encoding and episode statistics are nearly all of it, hence the image-writer-thread
+comparison.
 
 Run: `.venv/bin/python benchmarks/bench_import.py [--seconds 2] [--repeats 3]`.
 """
@@ -79,19 +81,21 @@ def main() -> None:
     try:
         bag = write_bag(tmp / "bench.bag", _scene(args.seconds, rng))
         topics = TopicsConfig(rgb="/cam", tactile_left="/tl", tactile_right="/tr", state="/js", action="/js")
-        times = {"bag read (baseline)": [], "rosbag import, RGB as PNG": [], "rosbag import, RGB as AV1 video": []}
+        cases = {
+            "rosbag import, PNG, 0 threads": (False, 0),
+            "rosbag import, PNG, 4 threads": (False, 4),
+            "rosbag import, AV1 RGB, 4 threads": (True, 4),
+        }
+        times = {"bag read (baseline)": []} | {name: [] for name in cases}
         frames = 0
         for r in range(args.repeats):
             times["bag read (baseline)"].append(_timed(lambda: _read_bag(bag))[0])
-            for video, name in ((False, "rosbag import, RGB as PNG"), (True, "rosbag import, RGB as AV1 video")):
-                root = tmp / f"bag_{video}_{r}"
-                cfg = RosbagImportConfig(
-                    bags=[bag],
-                    topics=topics,
-                    dataset=ImportDatasetConfig(repo_id="bench/bag", single_task="t", root=root, video=video),
-                    fps=30,
-                    progress=False,
+            for name, (video, threads) in cases.items():
+                root = tmp / f"bag_{video}_{threads}_{r}"
+                dataset = ImportDatasetConfig(
+                    repo_id="bench/bag", single_task="t", root=root, video=video, image_writer_threads=threads
                 )
+                cfg = RosbagImportConfig(bags=[bag], topics=topics, dataset=dataset, fps=30, progress=False)
                 elapsed, result = _timed(lambda cfg=cfg: import_rosbags(cfg))
                 times[name].append(elapsed)
                 frames = result.num_frames
@@ -99,7 +103,12 @@ def main() -> None:
         baseline = statistics.median(times["bag read (baseline)"])
         for name, ts in times.items():
             med = statistics.median(ts)
-            rows[name] = {"median_s": med, "frames": frames, "fps": frames / med, "ratio_to_baseline": med / baseline}
+            rows[name] = {
+                "median_s": med,
+                "frames": frames,
+                "fps": frames / med,
+                "ratio_to_baseline": med / baseline,
+            }
 
         import h5py
 
@@ -116,7 +125,7 @@ def main() -> None:
                     for t in range(n):
                         f[f"/observations/images/{cam}"][t]
 
-        h5_times = {"hdf5 read (baseline)": [], "hdf5 import, RGB as PNG": []}
+        h5_times = {"hdf5 read (baseline)": [], "hdf5 import, PNG, 4 threads": []}
         for r in range(args.repeats):
             h5_times["hdf5 read (baseline)"].append(_timed(read_h5)[0])
             root = tmp / f"h5_{r}"
@@ -125,7 +134,7 @@ def main() -> None:
                 dataset=ImportDatasetConfig(repo_id="bench/h5", single_task="t", root=root, video=False),
                 progress=False,
             )
-            h5_times["hdf5 import, RGB as PNG"].append(_timed(lambda cfg=cfg: import_hdf5(cfg))[0])
+            h5_times["hdf5 import, PNG, 4 threads"].append(_timed(lambda cfg=cfg: import_hdf5(cfg))[0])
             shutil.rmtree(root)
         baseline = statistics.median(h5_times["hdf5 read (baseline)"])
         for name, ts in h5_times.items():

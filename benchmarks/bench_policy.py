@@ -3,7 +3,8 @@ LeRobot's own `act` in the same run, on the same data and dims.
 
 Baselines: `act` given the RGB camera only (vision-only), and `act` given the two tactile images as extra
 ordinary cameras (the same number of image streams as `act_lvtg` with touch). Each configuration runs in
-its own subprocess, so its peak resident memory (CPU) or peak allocated memory (CUDA) is its own.
+its own subprocess for the peak memory (resident on CPU, allocated on CUDA); the timings interleave every
+configuration round-robin in one process, so load from other processes hits all of them alike.
 
 Targets (issue 6): `pretrained` <= 1.3x the step time of `act` with the same number of image streams (the
 encoder is frozen: no backward through it), and `pretrained` with the feature cache
@@ -69,10 +70,8 @@ def _make_batch(features, args, torch, device):
     return {k: v.to(device) for k, v in batch.items()}
 
 
-def run_case(name: str, args) -> dict:
-    """Time one configuration in this process (called in a subprocess by `main`)."""
-    import resource
-
+def build_case(name: str, args):
+    """The policy, a training batch and an optimizer for one configuration."""
     import torch
     from lerobot.policies.act.configuration_act import ACTConfig
     from lerobot.policies.act.modeling_act import ACTPolicy
@@ -82,7 +81,6 @@ def run_case(name: str, args) -> dict:
     from lerobot_lvtg.policies.act_lvtg.modeling_act_lvtg import ACTLVTGPolicy
     from lerobot_lvtg.policies.act_lvtg.steps_act_lvtg import raw_input_key
 
-    torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     case = CASES[name]
     device = torch.device(args.device)
@@ -117,46 +115,84 @@ def run_case(name: str, args) -> dict:
         for key in ("observation.images.front", "observation.state"):
             batch[raw_input_key(key)] = batch[key]
     optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=1e-5)
-    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
-    if device.type == "cuda":
-        torch.cuda.reset_peak_memory_stats()
+    return policy, batch, optimizer
 
-    step_times = []
+
+def _timed(fn, device) -> float:
+    import torch
+
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+    t0 = time.perf_counter()
+    fn()
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+    return time.perf_counter() - t0
+
+
+def train_step(policy, batch, optimizer) -> None:
     policy.train()
-    for i in range(args.warmup + args.steps):
-        sync()
-        t0 = time.perf_counter()
-        loss, _ = policy.forward(batch)
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-        sync()
-        if i >= args.warmup:  # the cache case is then in its steady state (every frame seen)
-            step_times.append(time.perf_counter() - t0)
+    loss, _ = policy.forward(batch)
+    optimizer.zero_grad()
+    loss.backward()
+    optimizer.step()
+
+
+def select_action(policy, batch) -> None:
+    import torch
 
     policy.eval()
-    single = {k: v[:1] for k, v in batch.items() if k.startswith("observation.")}
-    latencies = []
+    policy.reset()  # empty action queue: every call runs the model
     with torch.no_grad():
-        for i in range(args.warmup + args.steps):
-            policy.reset()  # empty action queue: every call runs the model
-            sync()
-            t0 = time.perf_counter()
-            policy.select_action(single)
-            sync()
-            if i >= args.warmup:
-                latencies.append(time.perf_counter() - t0)
-    if device.type == "cuda":
-        peak_mb = torch.cuda.max_memory_allocated() / 2**20
-    else:
-        peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    trainable = sum(p.numel() for p in policy.parameters() if p.requires_grad)
+        policy.select_action({k: v[:1] for k, v in batch.items() if k.startswith("observation.")})
+
+
+def time_cases(args) -> dict:
+    """Step time and select_action latency of every case, interleaved round-robin in one process so
+    that load from other processes on a shared machine hits every case alike; medians over rounds."""
+    import torch
+
+    torch.set_num_threads(args.threads)
+    device = torch.device(args.device)
+    built = {name: build_case(name, args) for name in CASES}
+    steps = {name: [] for name in CASES}
+    latency = {name: [] for name in CASES}
+    for r in range(args.warmup + args.rounds):
+        for name, (policy, batch, optimizer) in built.items():
+            dt_step = _timed(lambda p=policy, b=batch, o=optimizer: train_step(p, b, o), device)
+            dt_sel = _timed(lambda p=policy, b=batch: select_action(p, b), device)
+            if r >= args.warmup:  # the cache case is then in its steady state (every frame seen)
+                steps[name].append(dt_step)
+                latency[name].append(dt_sel)
+        print(f"  round {r + 1}/{args.warmup + args.rounds}", flush=True)
     return {
-        "step_s_median": statistics.median(step_times),
-        "select_action_s_median": statistics.median(latencies),
-        "peak_memory_mb": peak_mb,
-        "trainable_params_m": trainable / 1e6,
+        name: {
+            "step_s_median": statistics.median(steps[name]),
+            "select_action_s_median": statistics.median(latency[name]),
+            "trainable_params_m": sum(p.numel() for p in built[name][0].parameters() if p.requires_grad)
+            / 1e6,
+        }
+        for name in CASES
     }
+
+
+def peak_memory(name: str, args) -> float:
+    """Peak memory (MB) of one case over two training steps and a select_action, in this process."""
+    import resource
+
+    import torch
+
+    torch.set_num_threads(args.threads)
+    device = torch.device(args.device)
+    if device.type == "cuda":
+        torch.cuda.reset_peak_memory_stats()
+    policy, batch, optimizer = build_case(name, args)
+    for _ in range(2):
+        train_step(policy, batch, optimizer)
+    select_action(policy, batch)
+    if device.type == "cuda":
+        return torch.cuda.max_memory_allocated() / 2**20
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def _encoder(args) -> Path:
@@ -182,26 +218,31 @@ def main() -> None:
     p.add_argument("--width", type=int, default=128)
     p.add_argument("--dim_model", type=int, default=128)
     p.add_argument("--chunk_size", type=int, default=48)
-    p.add_argument("--steps", type=int, default=5)
-    p.add_argument("--warmup", type=int, default=2)
+    p.add_argument("--rounds", type=int, default=5, help="timed rounds (each runs every case once)")
+    p.add_argument("--warmup", type=int, default=1)
+    p.add_argument("--skip_memory", action="store_true", help="skip the per-case peak-memory subprocesses")
     p.add_argument("--case", help=argparse.SUPPRESS)
     p.add_argument("--tmp", help=argparse.SUPPRESS)
     args = p.parse_args()
-    if args.case:
-        print(json.dumps(run_case(args.case, args)))
+    if args.case:  # peak-memory child process
+        print(json.dumps({"peak_memory_mb": peak_memory(args.case, args)}))
         return
 
-    results = {}
     with tempfile.TemporaryDirectory() as tmp:
+        args.tmp = tmp
+        results = time_cases(args)
         for name in CASES:
-            cmd = [sys.executable, __file__, f"--case={name}", f"--tmp={tmp}"]
-            cmd += [f"--{k}={v}" for k, v in vars(args).items() if k not in ("case", "tmp")]
+            if args.skip_memory:
+                results[name]["peak_memory_mb"] = float("nan")
+                continue
+            cmd = [sys.executable, __file__, f"--case={name}"]
+            cmd += [f"--{k}={v}" for k, v in vars(args).items() if k not in ("case", "skip_memory")]
             env = {**os.environ, "HF_HUB_OFFLINE": "1"}
             out = subprocess.run(cmd, capture_output=True, text=True, env=env)
             if out.returncode != 0:
                 raise RuntimeError(f"case {name!r} failed:\n{out.stderr[-3000:]}")
-            results[name] = json.loads(out.stdout.strip().splitlines()[-1])
-            print(f"  measured {name}", flush=True)
+            results[name].update(json.loads(out.stdout.strip().splitlines()[-1]))
+            print(f"  peak memory of {name}", flush=True)
 
     vision = results["act (RGB only)"]["step_s_median"]
     streams = results["act (RGB + tactile as cameras)"]["step_s_median"]
@@ -231,7 +272,7 @@ def main() -> None:
     for target, ok in targets.items():
         print(f"target {target}: {'met' if ok else 'NOT met'}")
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    payload = {"settings": {k: v for k, v in vars(args).items() if k not in ("case", "tmp")}, "results": results,
+    payload = {"settings": {k: v for k, v in vars(args).items() if k not in ("case", "tmp", "skip_memory")}, "results": results,
                "targets": targets}  # fmt: skip
     tmp_file = RESULTS.with_suffix(".json.tmp")
     tmp_file.write_text(json.dumps(payload, indent=2))

@@ -20,6 +20,7 @@ Timings are medians over rounds, in the same run (the machine is shared), and ra
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import time
 from pathlib import Path
@@ -64,21 +65,28 @@ def make_frames(n: int, seed: int = 0) -> list[np.ndarray]:
     return frames
 
 
-def time_per_call(fn, inputs: list, rounds: int, min_seconds: float) -> float:
-    """Median over `rounds` of the mean seconds per call (each round runs for >= min_seconds)."""
-    for item in inputs[:3]:
-        fn(item)  # warm up
-    results = []
+def _run_for(fn, inputs: list, min_seconds: float) -> float:
+    """Mean seconds per call over a stretch of at least `min_seconds`."""
+    count, start = 0, time.perf_counter()
+    while True:
+        fn(inputs[count % len(inputs)])
+        count += 1
+        elapsed = time.perf_counter() - start
+        if elapsed >= min_seconds:
+            return elapsed / count
+
+
+def time_cases(cases: dict, rounds: int, min_seconds: float) -> dict[str, list[float]]:
+    """Seconds per call of every case, per round; the cases take turns within each round, so that
+    all of them see the same load on a shared machine (ratios are then taken round by round)."""
+    for fn, inputs in cases.values():
+        for item in inputs[:3]:
+            fn(item)  # warm up
+    per_round: dict[str, list[float]] = {name: [] for name in cases}
     for _ in range(rounds):
-        count, start = 0, time.perf_counter()
-        while True:
-            fn(inputs[count % len(inputs)])
-            count += 1
-            elapsed = time.perf_counter() - start
-            if elapsed >= min_seconds:
-                break
-        results.append(elapsed / count)
-    return float(np.median(results))
+        for name, (fn, inputs) in cases.items():
+            per_round[name].append(_run_for(fn, inputs, min_seconds))
+    return per_round
 
 
 def main() -> None:
@@ -124,9 +132,11 @@ def main() -> None:
         "rectify_only": (rectifier, frames),
         "enhance_only": (enhancer, rectified),
     }
-    seconds = {
-        name: time_per_call(fn, inputs, args.rounds, args.min_seconds) for name, (fn, inputs) in cases.items()
-    }
+    per_round = time_cases(cases, args.rounds, args.min_seconds)
+    seconds = {name: float(np.median(values)) for name, values in per_round.items()}
+
+    def paired(numerator: str, denominator: str) -> float:
+        return float(np.median(np.array(per_round[numerator]) / np.array(per_round[denominator])))
 
     # Agreement of the two pipelines (different interpolation: one resampling vs two).
     agreement = float(
@@ -135,21 +145,19 @@ def main() -> None:
 
     # Torch processor step, batched.
     key = "observation.images.tactile_left"
-    torch_results = {}
+    torch_cases, batches = {}, {}
     for rectify in (False, True):
         step = TactileEnhanceStep.from_calibrations({key: calibration}, rectify=rectify)
         source = frames if rectify else rectified
         for batch in (1, 8, 32):
             stack = np.stack([source[i % len(source)] for i in range(batch)])
             tensor = torch.from_numpy(stack).permute(0, 3, 1, 2).float() / 255
-            with torch.inference_mode():
-                per_call = time_per_call(
-                    lambda t, step=step: step.enhance_tensor(key, t),
-                    [tensor],
-                    max(3, args.rounds // 2),
-                    args.min_seconds,
-                )
-            torch_results[f"{'rectify+enhance' if rectify else 'enhance'}_b{batch}"] = batch / per_call
+            name = f"{'rectify+enhance' if rectify else 'enhance'}_b{batch}"
+            torch_cases[name] = (lambda t, step=step: step.enhance_tensor(key, t), [tensor])
+            batches[name] = batch
+    with torch.inference_mode():
+        torch_rounds = time_cases(torch_cases, max(3, args.rounds // 2), args.min_seconds)
+    torch_results = {name: batches[name] / float(np.median(v)) for name, v in torch_rounds.items()}
 
     fps = {name: 1.0 / s for name, s in seconds.items()}
     results = {
@@ -158,23 +166,27 @@ def main() -> None:
         "roi_size": list(ROI_SIZE),
         "fps": fps,
         "ms_per_frame": {name: 1e3 * s for name, s in seconds.items()},
-        "ratios": {
-            "fused_over_straightforward_speedup": seconds["straightforward"] / seconds["fused"],
-            "fused_time_over_bare_remap": seconds["fused"] / seconds["bare_remap"],
+        "ratios": {  # medians of the per-round ratios
+            "fused_over_straightforward_speedup": paired("straightforward", "fused"),
+            "fused_time_over_bare_remap": paired("fused", "bare_remap"),
         },
         "targets": {
-            "fused_at_least_3x_straightforward": seconds["straightforward"] / seconds["fused"] >= 3,
-            "fused_within_2x_bare_remap": seconds["fused"] / seconds["bare_remap"] <= 2,
+            "fused_at_least_3x_straightforward": paired("straightforward", "fused") >= 3,
+            "fused_within_2x_bare_remap": paired("fused", "bare_remap") <= 2,
             "fused_at_least_500_fps": fps["fused"] >= 500,
         },
         "fused_vs_straightforward_mean_abs_diff_grey": agreement,
         "torch_step_frames_per_s": torch_results,
         "rounds": args.rounds,
+        "load_average_1min_at_end": os.getloadavg()[0],
     }
     args.output.parent.mkdir(parents=True, exist_ok=True)
     write_json_atomic(args.output, results)
 
-    print(f"tactile pipeline, {RAW_SIZE[0]}x{RAW_SIZE[1]} -> {ROI_SIZE[0]}x{ROI_SIZE[1]}, one thread")
+    print(
+        f"tactile pipeline, {RAW_SIZE[0]}x{RAW_SIZE[1]} -> {ROI_SIZE[0]}x{ROI_SIZE[1]}, one thread "
+        f"(load average {results['load_average_1min_at_end']:.1f})"
+    )
     print(f"{'case':<18}{'frames/s':>12}{'ms/frame':>10}")
     for name in cases:
         print(f"{name:<18}{fps[name]:>12.0f}{1e3 * seconds[name]:>10.3f}")

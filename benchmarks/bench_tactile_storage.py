@@ -30,7 +30,12 @@ from lerobot.configs.video import RGBEncoderConfig, rgb_encoder_defaults
 from lerobot.datasets.video_utils import decode_video_frames, encode_video_frames
 from PIL import Image
 
-from lerobot_lvtg.datasets.synthetic import TACTILE_LEFT_KEY, SyntheticLVTGSpec, generate_episode, tactile_reference
+from lerobot_lvtg.datasets.synthetic import (
+    TACTILE_LEFT_KEY,
+    SyntheticLVTGSpec,
+    generate_episode,
+    tactile_reference,
+)
 from lerobot_lvtg.tactile.enhance import TactileEnhancer, grey_levels
 
 RESULTS = Path(__file__).parent / "results" / "tactile_storage.json"
@@ -40,8 +45,8 @@ def video_settings() -> dict[str, RGBEncoderConfig]:
     """LeRobot's default plus candidate settings (only those this machine's PyAV can encode)."""
     settings = {"av1_default (crf30, yuv420p)": rgb_encoder_defaults()}
     candidates = {
-        "av1 crf10 yuv420p": dict(vcodec="libsvtav1", crf=10),
-        "h264 crf0 yuv444p": dict(vcodec="h264", crf=0, pix_fmt="yuv444p", preset="ultrafast"),
+        "av1 crf10 yuv420p": {"vcodec": "libsvtav1", "crf": 10},
+        "h264 crf0 yuv444p": {"vcodec": "h264", "crf": 0, "pix_fmt": "yuv444p", "preset": "ultrafast"},
     }
     for name, kwargs in candidates.items():
         try:
@@ -61,7 +66,9 @@ def roundtrip_png(frames: np.ndarray, tmp: Path) -> tuple[np.ndarray, int]:
     return np.stack(out), size
 
 
-def roundtrip_video(frames: np.ndarray, tmp: Path, encoder: RGBEncoderConfig, fps: int) -> tuple[np.ndarray, int]:
+def roundtrip_video(
+    frames: np.ndarray, tmp: Path, encoder: RGBEncoderConfig, fps: int
+) -> tuple[np.ndarray, int]:
     imgs = tmp / "imgs"
     imgs.mkdir(exist_ok=True)
     for i, frame in enumerate(frames):
@@ -73,9 +80,14 @@ def roundtrip_video(frames: np.ndarray, tmp: Path, encoder: RGBEncoderConfig, fp
     return decoded.permute(0, 2, 3, 1).numpy(), video.stat().st_size
 
 
-def contact_metrics(original: np.ndarray, stored: np.ndarray, enhancer: TactileEnhancer, contact: np.ndarray) -> dict:
+def contact_metrics(
+    original: np.ndarray, stored: np.ndarray, enhancer: TactileEnhancer, contact: np.ndarray
+) -> dict:
     """Errors of the stored frames, in grey levels, against the original frames."""
-    raw_err = np.abs(grey_levels(stored.reshape(-1, *stored.shape[2:])) - grey_levels(original.reshape(-1, *original.shape[2:])))
+    raw_err = np.abs(
+        grey_levels(stored.reshape(-1, *stored.shape[2:]))
+        - grey_levels(original.reshape(-1, *original.shape[2:]))
+    )
     enh_o = np.stack([enhancer(f) for f in original]).astype(np.float64)
     enh_s = np.stack([enhancer(f) for f in stored]).astype(np.float64)
     err = np.abs(enh_s - enh_o)
@@ -96,13 +108,17 @@ def contact_metrics(original: np.ndarray, stored: np.ndarray, enhancer: TactileE
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--frames", type=int, default=40, help="frames per press depth")
     parser.add_argument("--height", type=int, default=240)
     parser.add_argument("--width", type=int, default=320)
     args = parser.parse_args()
 
-    base = SyntheticLVTGSpec(num_episodes=1, episode_length=args.frames, tactile_size=(args.height, args.width))
+    base = SyntheticLVTGSpec(
+        num_episodes=1, episode_length=args.frames, tactile_size=(args.height, args.width)
+    )
     results = {"frames": args.frames, "size": [args.width, args.height], "rows": []}
     settings = video_settings()
     for depth in (base.press_depth, 8.0):

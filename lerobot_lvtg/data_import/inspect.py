@@ -11,9 +11,10 @@ Enhancement"): dark = gain * max(0, I'_ref - I'_cur), so dark / gain is how much
 reference the gel is, in attenuation-corrected grey levels. A frame is in contact when the mean of
 dark / gain over the patch exceeds `contact_threshold` grey levels. Grey-level noise of standard
 deviation s alone gives a mean of about 0.4 * s * mean(W) (0.4 s is the mean of max(0, noise); W(y) <= 1
-is the attenuation mask, mean 0.69 for alpha = 0.8): 0.28 for the synthetic dataset's noise, whose
-lightest presses give 0.6 and more. The default 0.5 therefore sits between noise and the lightest press
-for noise up to s ~ 1.8 grey levels; raise it for noisier sensors (the summary lists the energies).
+is the attenuation mask, mean 0.69 for alpha = 0.8): 0.28 for the synthetic dataset's noise, where
+presses of 20 % of full depth or more give 0.79 and more. The default 0.5 stays above the noise floor
+for noise up to s ~ 1.8 grey levels (0.5 / (0.4 * 0.69)); raise it for noisier sensors (the summary
+keeps every frame's value in `contact_energy`).
 
 The contact sheet shows, at a few evenly spaced timestamps of one episode, each RGB camera and each
 finger's stored frame beside its enhanced frame.

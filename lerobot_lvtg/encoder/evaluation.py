@@ -148,15 +148,16 @@ def linear_probe_accuracy(
 
 
 def untrained_like(model: LVTGEncoder, seed: int) -> LVTGEncoder:
-    """The same architecture before training: fresh g_v, f_t, g_t and tau (seeded, from the configured
-    backbone init, which is where f_t started), with the trained model's frozen f_v and input statistics."""
+    """The same architecture before training, with the trained model's input statistics.
+
+    f_v is frozen and f_t starts from the same weights, so the trained f_v *is* f_t's initialisation: both
+    towers of the baseline take it (nothing is loaded or downloaded); g_v, g_t and tau are freshly
+    initialised with `seed`.
+    """
     torch.manual_seed(seed)
-    cfg = copy.deepcopy(model.config)
-    base = LVTGEncoder(cfg, load_backbone_weights=cfg.pretrained_backbone_weights is not None)
+    base = LVTGEncoder(copy.deepcopy(model.config), load_backbone_weights=False)
     base.f_v.load_state_dict(model.f_v.state_dict())
-    if cfg.pretrained_backbone_weights is None:
-        # Random init: f_t starts as a copy of f_v (the common initialisation).
-        base.f_t.load_state_dict(model.f_v.state_dict())
+    base.f_t.load_state_dict(model.f_v.state_dict())
     for name in ("visual_mean", "visual_std", "tactile_mean", "tactile_std", "state_mean", "state_std"):
         getattr(base, name).copy_(getattr(model, name))
     return base.to(next(model.parameters()).device).eval()

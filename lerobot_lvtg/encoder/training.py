@@ -463,6 +463,7 @@ def pretrain(cfg: LVTGPretrainConfig, stop_after_step: int | None = None) -> Pre
                 wandb_logger.log_dict(info, step=step)
             window_t, window_n = time.perf_counter(), 0
         if (cfg.save_freq > 0 and step % cfg.save_freq == 0) or step == cfg.steps:
+            last_ckpt = output_dir / CHECKPOINTS_DIR / get_step_identifier(step, cfg.steps)
             if is_main:
                 last_ckpt = save_checkpoint_atomic(
                     output_dir,

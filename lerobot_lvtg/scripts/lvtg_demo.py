@@ -65,9 +65,9 @@ class DemoConfig:
     num_episodes: int = 10
     episode_length: int = 40
     held_out_episodes: int = 2
-    pretrain_steps: int = 80
+    pretrain_steps: int = 200
     pretrain_batch_size: int = 32
-    policy_steps: int = 60
+    policy_steps: int = 120
     policy_batch_size: int = 8
     variants: list[str] = field(default_factory=lambda: list(VARIANTS))
     config_dir: Path | None = None

@@ -65,7 +65,7 @@ class InspectConfig:
 
 
 @parser.wrap()
-def inspect(cfg: InspectConfig):
+def inspect_tactile(cfg: InspectConfig):
     """Load the dataset, print the summary, write the contact sheet (and JSON)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -97,7 +97,7 @@ def inspect(cfg: InspectConfig):
 def main():
     """Console entry point `lvtg-inspect`."""
     init_logging()
-    inspect()
+    inspect_tactile()
 
 
 if __name__ == "__main__":

@@ -31,17 +31,15 @@ import logging
 from lerobot.configs import parser
 from lerobot.utils.utils import init_logging
 
-from lerobot_lvtg.encoder.evaluation import format_table
 from lerobot_lvtg.encoder.training import LVTGPretrainConfig, pretrain
 
 
 @parser.wrap()
 def pretrain_cli(cfg: LVTGPretrainConfig):
-    """Run `pretrain` with the parsed config and print the evaluation table."""
+    """Run `pretrain` with the parsed config (it logs the evaluation table)."""
     result = pretrain(cfg)
-    logging.info(f"Final checkpoint: {result.checkpoint_dir}")
     if result.metrics is not None:
-        print(format_table(result.metrics))
+        logging.info(f"Final checkpoint: {result.checkpoint_dir}")
     return result
 
 

@@ -77,7 +77,9 @@ def summarize(results) -> dict:
         "slips_per_episode": float(np.mean([r.slip_count for r in results])) if n else 0.0,
         "damage_count": int(sum(r.damage_count for r in results)),
         "efficiency": rate / duration if successes else 0.0,
-        "failures": {k: sum(r.failure == k for r in results) for k in sorted({r.failure for r in results} - {""})},
+        "failures": {
+            k: sum(r.failure == k for r in results) for k in sorted({r.failure for r in results} - {""})
+        },
     }
 
 

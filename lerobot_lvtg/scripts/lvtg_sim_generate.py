@@ -15,7 +15,6 @@ Example:
     ```
 """
 
-
 import json
 import logging
 import multiprocessing as mp

@@ -10,8 +10,11 @@ constant over a grid on tuning seeds disjoint from the evaluation seeds.
 
 from __future__ import annotations
 
+import abc
+
 import numpy as np
 
+from lerobot_lvtg.sim.scene import HAND_START_Z
 from lerobot_lvtg.sim.tasks import OPEN, FragileGraspTask, PourTask, SimTask, WipeTask
 
 REACH_STEPS = 15
@@ -20,18 +23,20 @@ FAST_CLOSE = 0.0015  # m per step, far from the object
 SLOW_ZONE = 0.003  # slow down this far before the (visible) object face: impacts break fragile objects
 
 
-class Controller:
+class Controller(abc.ABC):
     """Base: produces absolute targets [x, y, z, grip] from the task's state each step."""
 
     def __init__(self, task: SimTask, rng: np.random.Generator | None = None):
         self.task = task
         self.rng = rng if rng is not None else np.random.default_rng(0)
 
+    @abc.abstractmethod
     def reset(self) -> None:
         """Called after the task's reset."""
 
-    def act(self) -> np.ndarray:  # pragma: no cover - overridden
-        raise TypeError(f"{type(self).__name__} does not implement act()")
+    @abc.abstractmethod
+    def act(self) -> np.ndarray:
+        """The next absolute target [x, y, z, grip], float32 (4,)."""
 
 
 class _GraspLiftScript(Controller):
@@ -45,9 +50,9 @@ class _GraspLiftScript(Controller):
         self.lift_start: int | None = None
         self.contact_grip: float | None = None
 
+    @abc.abstractmethod
     def close_step(self, normal: np.ndarray) -> bool:
-        """One step of closing; return True when the grip is done (override)."""
-        raise TypeError  # pragma: no cover
+        """One step of closing; return True when the grip is done."""
 
     def act(self):
         task = self.task
@@ -78,8 +83,8 @@ class _GraspLiftScript(Controller):
             return False
         return True
 
-    def hold_step(self, normal: np.ndarray) -> None:
-        """Grip adjustment while lifted and holding (override)."""
+    def hold_step(self, normal: np.ndarray) -> None:  # noqa: B027 - optional hook
+        """Grip adjustment while lifted and holding (none by default)."""
 
 
 class FragileGraspExpert(_GraspLiftScript):
@@ -184,8 +189,6 @@ class WipeBlind(Controller):
         task: WipeTask = self.task  # type: ignore[assignment]
         p = task.physics
         self.z = float(p.data.qpos[p.qadr["hand_z"]])
-        from lerobot_lvtg.sim.scene import HAND_START_Z
-
         self.z_press = task.NOMINAL_TOP + task.sponge_bottom_offset() - self.press - HAND_START_Z
         self.x = task.STROKE[0]
         self.done = False
@@ -212,7 +215,11 @@ EXPERTS: dict[str, type[Controller]] = {
 }
 BLIND: dict[str, tuple[type[Controller], str, tuple[float, ...]]] = {
     # task: (controller, parameter name, grid searched by `tune_blind`)
-    FragileGraspTask.name: (FixedSqueezeBlind, "squeeze", tuple(np.round(np.arange(0.001, 0.0071, 0.0005), 5))),
+    FragileGraspTask.name: (
+        FixedSqueezeBlind,
+        "squeeze",
+        tuple(np.round(np.arange(0.001, 0.0071, 0.0005), 5)),
+    ),
     WipeTask.name: (WipeBlind, "press", tuple(np.round(np.arange(0.002, 0.0161, 0.001), 5))),
     PourTask.name: (PourBlind, "squeeze", tuple(np.round(np.arange(0.001, 0.0091, 0.0005), 5))),
 }

@@ -88,11 +88,15 @@ def gel_reference(finger: str) -> np.ndarray:
     w, h = ROI_SIZE
     y = np.arange(h, dtype=np.float32)[:, None]
     x = np.arange(w, dtype=np.float32)[None, :]
-    grey = GEL_LEVEL * np.exp(LED_ALPHA * y / h) + 2.5 * np.sin(0.8 * x + optics.texture_phase) * np.cos(0.6 * y)
+    grey = GEL_LEVEL * np.exp(LED_ALPHA * y / h) + 2.5 * np.sin(0.8 * x + optics.texture_phase) * np.cos(
+        0.6 * y
+    )
     return grey[..., None] * np.asarray(optics.tint, np.float32)
 
 
-def indentation_map(depth: np.ndarray, normal_force: float, shear_down: float, gel_depth: float) -> np.ndarray:
+def indentation_map(
+    depth: np.ndarray, normal_force: float, shear_down: float, gel_depth: float
+) -> np.ndarray:
     """Band-method indentation (m), float32 (roi_h, roi_w), from the finger camera's depth image.
 
     Args:
@@ -148,7 +152,12 @@ class FingerCamera:
         rw, rh = ROI_SIZE
         # The gel extends a pixel beyond the ROI corners (as on the real sensor), so the rectified border
         # never interpolates with the housing.
-        inside = (self._map_x >= -1.5) & (self._map_x <= rw + 0.5) & (self._map_y >= -1.5) & (self._map_y <= rh + 0.5)
+        inside = (
+            (self._map_x >= -1.5)
+            & (self._map_x <= rw + 0.5)
+            & (self._map_y >= -1.5)
+            & (self._map_y <= rh + 0.5)
+        )
         # The housing is lit a little by the LEDs at the bottom; a hard gel border like the real frame.
         housing = HOUSING_LEVEL * (1.0 + 0.6 * (ys / h)).astype(np.float32)
         self._inside = inside[..., None].astype(np.float32)
@@ -194,7 +203,9 @@ class FingerCamera:
         w, h = RAW_SIZE
         ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
         pts = np.stack([xs.ravel(), ys.ravel()], axis=1).reshape(-1, 1, 2)
-        rays = cv2.fisheye.undistortPoints(pts, o.camera_matrix, np.asarray(o.dist).reshape(4, 1)).reshape(-1, 2)
+        rays = cv2.fisheye.undistortPoints(pts, o.camera_matrix, np.asarray(o.dist).reshape(4, 1)).reshape(
+            -1, 2
+        )
         rays = np.hstack([rays, np.ones((len(rays), 1))])  # normalised pinhole rays (x/z, y/z, 1)
         rot, _ = cv2.Rodrigues(np.asarray(rvec, np.float64))
         normal = rot[:, 2]

@@ -69,7 +69,9 @@ class LVTGSimExpert(Teleoperator):
                 self._controller = make_expert(task, rng)
             else:
                 grid = BLIND[task.name][2]
-                value = self.config.blind_value if self.config.blind_value is not None else grid[len(grid) // 2]
+                value = (
+                    self.config.blind_value if self.config.blind_value is not None else grid[len(grid) // 2]
+                )
                 self._controller = make_blind(task, value, rng)
             self._controller.reset()
             self._episode = robot.episode

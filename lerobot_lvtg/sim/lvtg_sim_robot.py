@@ -49,6 +49,9 @@ class LVTGSimRobot(Robot):
         self.last_info: dict = {}
         self.episode_infos: list[dict] = []
         self._obs = None
+        # The sim renders its cameras itself; `lerobot-record` only counts them (lerobot_record.py L447,
+        # image-writer threads per camera). Name -> frame shape (h, w, 3).
+        self.cameras: dict[str, tuple[int, int, int]] = self._camera_shapes
 
     @property
     def _camera_shapes(self) -> dict[str, tuple[int, int, int]]:

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from lerobot_lvtg.sim.gl import ensure_gl_backend
+from lerobot_lvtg.sim.scene import HAND_START_Z, ObjectSpec, build_scene_xml
 
 ensure_gl_backend()  # before MuJoCo picks its OpenGL platform at import
 
 import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-
-from lerobot_lvtg.sim.scene import HAND_START_Z, ObjectSpec, build_scene_xml
 
 CONTROL_DT = 0.04  # 25 Hz control
 SUBSTEPS = 20  # 500 Hz physics (timestep 0.002 in the MJCF)
@@ -52,7 +52,9 @@ class Physics:
         self.hand_body = name(m, mujoco.mjtObj.mjOBJ_BODY, "hand")
         self.plate_body = name(m, mujoco.mjtObj.mjOBJ_BODY, "plate")
         self.plate_geom = name(m, mujoco.mjtObj.mjOBJ_GEOM, "plate")
-        self.touch_adr = [m.sensor_adr[name(m, mujoco.mjtObj.mjOBJ_SENSOR, f"{s}_touch")] for s in ("left", "right")]
+        self.touch_adr = [
+            m.sensor_adr[name(m, mujoco.mjtObj.mjOBJ_SENSOR, f"{s}_touch")] for s in ("left", "right")
+        ]
         self.tactile_cam = [name(m, mujoco.mjtObj.mjOBJ_CAMERA, f"{s}_tactile") for s in ("left", "right")]
         self.sponge_joint = name(m, mujoco.mjtObj.mjOBJ_JOINT, "sponge_slide")
         self._f6 = np.zeros(6)
@@ -75,7 +77,9 @@ class Physics:
         """Joint state as the robot reports it: hand x, y, z and the gripper *motor* opening (float32 (4,))."""
         q = self.data.qpos
         grip = 0.5 * (q[self.qadr["left_motor"]] + q[self.qadr["right_motor"]])
-        return np.array([q[self.qadr["hand_x"]], q[self.qadr["hand_y"]], q[self.qadr["hand_z"]], grip], np.float32)
+        return np.array(
+            [q[self.qadr["hand_x"]], q[self.qadr["hand_y"]], q[self.qadr["hand_z"]], grip], np.float32
+        )
 
     def hand_pos(self) -> np.ndarray:
         """World position of the hand body (m)."""

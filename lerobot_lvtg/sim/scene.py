@@ -69,7 +69,9 @@ def _finger(side: str, sign: int) -> str:
       </body>"""
 
 
-def build_scene_xml(obj: ObjectSpec, plate: tuple[float, float, float] | None = None, wrist: bool = False) -> str:
+def build_scene_xml(
+    obj: ObjectSpec, plate: tuple[float, float, float] | None = None, wrist: bool = False
+) -> str:
     """The MJCF text of the scene.
 
     Args:

@@ -26,11 +26,11 @@ import numpy as np
 
 from lerobot_lvtg.sim.configuration_lvtg_sim import SIM_TASK_EPISODE_LENGTH
 from lerobot_lvtg.sim.physics import Physics
-from lerobot_lvtg.sim.scene import FINGER_MASS, HAND_START_Z, PAD_HEIGHT, FINGER_LENGTH, ObjectSpec
+from lerobot_lvtg.sim.scene import FINGER_LENGTH, FINGER_MASS, HAND_START_Z, PAD_HEIGHT, ObjectSpec
 
 OPEN = 0.026  # gripper motor half-opening at the start of an episode
 PAD_Z = -FINGER_LENGTH + PAD_HEIGHT / 2 + 0.003  # pad centre in the hand frame
-SLIP_STEP = 0.0005  # object motion relative to the hand per control step counted as a slip event (m)
+SLIP_STEP = 0.001  # object motion along the pads per control step (25 mm/s) counted as a slip event (m)
 DROP_DRIFT = 0.01  # drift relative to the hand that fails a grasp (m)
 
 
@@ -86,14 +86,14 @@ class SimTask(abc.ABC):
     def apply(self, params: dict[str, float]) -> None:
         """Write the parameters into the model and set the initial state (after `physics.reset()`)."""
 
-    def substep(self, physics: Physics) -> None:
+    def substep(self, physics: Physics) -> None:  # noqa: B027 - optional hook
         """Runs after every physics substep (damage checks)."""
 
     @abc.abstractmethod
     def evaluate(self) -> Events:
         """Events of the control step that just ended."""
 
-    def before_step(self) -> None:
+    def before_step(self) -> None:  # noqa: B027 - optional hook
         """Runs before each control step (time-varying physics, e.g. the poured load)."""
 
     # Shared ----------------------------------------------------------------------------------------
@@ -225,7 +225,9 @@ class WipeTask(SimTask):
     name = "wipe"
     description = "Wipe the plate with the sponge, pressing neither too lightly nor too hard."
     max_steps = SIM_TASK_EPISODE_LENGTH[name]
-    object_spec = ObjectSpec(kind="sponge", half_size=(0.015, 0.0125, 0.015), mass=0.02, rgba="0.95 0.85 0.2 1")
+    object_spec = ObjectSpec(
+        kind="sponge", half_size=(0.015, 0.0125, 0.015), mass=0.02, rgba="0.95 0.85 0.2 1"
+    )
     plate = (0.1, 0.07, 0.015)
     SPONGE_K = 400.0
     FORCE_WINDOW = (1.0, 3.0)
@@ -246,7 +248,11 @@ class WipeTask(SimTask):
     def apply(self, params):
         p = self.physics
         m = p.model
-        m.body_pos[p.plate_body] = [0.0, params["plate_y"], self.NOMINAL_TOP - self.plate[2] + params["height"]]
+        m.body_pos[p.plate_body] = [
+            0.0,
+            params["plate_y"],
+            self.NOMINAL_TOP - self.plate[2] + params["height"],
+        ]
         half = params["tilt"] / 2
         m.body_quat[p.plate_body] = [np.cos(half), 0.0, np.sin(half), 0.0]
         m.jnt_stiffness[p.sponge_joint] = self.SPONGE_K

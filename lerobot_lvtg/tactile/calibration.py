@@ -31,6 +31,7 @@ import hashlib
 import json
 import math
 import os
+import re
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -129,9 +130,15 @@ def read_png_rgb(path: str | Path) -> np.ndarray:
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 
+# An innermost JSON list of numbers, as `json.dumps(indent=2)` spreads it over lines.
+_NUMBER_LIST = re.compile(r"\[\s*(-?[0-9.eE+-]+(?:,\s*-?[0-9.eE+-]+)*)\s*\]")
+
+
 def write_json_atomic(path: str | Path, content: dict) -> None:
-    """Write indented JSON atomically."""
-    _atomic_write_bytes(Path(path), (json.dumps(content, indent=2) + "\n").encode())
+    """Write indented JSON atomically, with lists of numbers kept on one line (readable matrices)."""
+    text = json.dumps(content, indent=2)
+    text = _NUMBER_LIST.sub(lambda m: "[" + ", ".join(v.strip() for v in m.group(1).split(",")) + "]", text)
+    _atomic_write_bytes(Path(path), (text + "\n").encode())
 
 
 @dataclass(eq=False)

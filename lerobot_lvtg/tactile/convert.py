@@ -142,8 +142,8 @@ def convert_dataset(
         `dst_root`.
 
     Raises:
-        CalibrationError: No calibrations, a camera missing from the dataset, video-stored tactile, frames
-            of the wrong size, or tactile frames that are already enhanced.
+        CalibrationError: No calibrations, a camera missing from the dataset, frames of the wrong size,
+            or tactile frames that are already enhanced.
         FileExistsError: `dst_root` exists.
     """
     src_root, dst_root = Path(src_root), Path(dst_root)

@@ -157,15 +157,35 @@ class TactileEnhanceStep(ObservationProcessorStep):
         return step
 
     @classmethod
-    def from_dataset(cls, root: str | Path, rectify: bool = False) -> TactileEnhanceStep:
-        """Build from the calibrations stored with a dataset (`lerobot_lvtg.datasets.tactile_calibration`)."""
-        from lerobot_lvtg.datasets.tactile_calibration import load_dataset_calibrations
+    def from_dataset(cls, root: str | Path, rectify: bool | None = None) -> TactileEnhanceStep:
+        """Build from the calibrations stored with a dataset (`lerobot_lvtg.datasets.tactile_calibration`).
+
+        Args:
+            root: The dataset root.
+            rectify: Whether frames are raw; default: from the stored representation ("raw" -> True).
+
+        Raises:
+            CalibrationError: No calibrations, or frames stored already enhanced (enhancing twice would
+                silently produce wrong images).
+        """
+        from lerobot_lvtg.datasets.tactile_calibration import (
+            load_dataset_calibrations,
+            load_dataset_representations,
+        )
 
         calibrations = load_dataset_calibrations(root)
         if not calibrations:
             raise CalibrationError(
                 f"dataset at {root} stores no tactile calibrations (meta/lvtg_calibration)"
             )
+        representations = load_dataset_representations(root)
+        enhanced = sorted(name for name in calibrations if representations.get(name) == "enhanced")
+        if enhanced:
+            raise CalibrationError(
+                f"dataset at {root} stores {enhanced} already enhanced; do not enhance again"
+            )
+        if rectify is None:
+            rectify = any(representations.get(name) == "raw" for name in calibrations)
         return cls.from_calibrations({f"{OBS_IMAGES}.{name}": c for name, c in calibrations.items()}, rectify)
 
     # LeRobot step API ------------------------------------------------------------------------------
@@ -200,10 +220,10 @@ class TactileEnhanceStep(ObservationProcessorStep):
                 )
             references[key] = ref.detach().cpu().contiguous()
             if self.rectify:
-                grid = state[f"{key}.map"]
-                if grid.dtype != torch.float32 or tuple(grid.shape) != (roi_h, roi_w, 2):
+                raw_maps = state[f"{key}.map"]
+                if raw_maps.dtype != torch.float32 or tuple(raw_maps.shape) != (roi_h, roi_w, 2):
                     raise CalibrationError(f"`{key}.map` must be float32 {(roi_h, roi_w, 2)}")
-                maps[key] = grid.detach().cpu().contiguous()
+                maps[key] = raw_maps.detach().cpu().contiguous()
         self._references, self._maps = references, maps
         self._cache.clear()
 
@@ -271,7 +291,9 @@ class TactileEnhanceStep(ObservationProcessorStep):
         index, tap_weights = taps
         batch, channels = grey_levels.shape[:2]
         flat = grey_levels.reshape(batch, channels, -1)
-        gathered = flat[:, :, index]  # (B, 3, 4, N)
+        # torch.gather is by far the fastest gather on CPU here (index_select on the last dim is ~10x slower).
+        gathered = torch.gather(flat, 2, index.reshape(1, 1, -1).expand(batch, channels, -1))
+        gathered = gathered.reshape(batch, channels, *index.shape)  # (B, 3, 4, N)
         total = (gathered * tap_weights).sum(dim=2)  # (B, 3, N), exact integers
         rectified = torch.floor((total + _REMAP_COEF_SCALE // 2) / _REMAP_COEF_SCALE)
         roi_w, roi_h = roi_size

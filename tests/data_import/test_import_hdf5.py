@@ -211,3 +211,50 @@ def test_missing_path_and_feature_drift(tmp_path):
     ):
         import_hdf5(_config([tmp_path / "episode_2.hdf5"], tmp_path / "out" / "ds"))
     _assert_nothing_written(tmp_path / "out")
+
+
+def test_raw_tactile_rectified_and_usable_by_the_processor_step(tmp_path):
+    """Raw finger frames are rectified with the calibration at import; the calibration stored with the
+    dataset then drives TACTILE's processor step, which reproduces `TactileEnhancer` on stored frames."""
+    import torch
+
+    from lerobot_lvtg.tactile.calibration import TactileCalibration
+    from lerobot_lvtg.tactile.enhance import TactileEnhancer
+    from lerobot_lvtg.tactile.processor_tactile import TactileEnhanceStep
+    from lerobot_lvtg.tactile.rectify import TactileRectifier
+
+    rng = np.random.default_rng(6)
+    raw = rng.integers(0, 256, size=(4, 24, 32, 3), dtype=np.uint8)
+    with h5py.File(tmp_path / "episode_0.hdf5", "w") as f:
+        f.create_dataset("/observations/qpos", data=rng.normal(size=(4, 2)))
+        f.create_dataset("/action", data=rng.normal(size=(4, 2)))
+        f.create_dataset("/observations/images/left_finger", data=raw)
+    calib = TactileCalibration(
+        camera_matrix=np.array([[30.0, 0, 15.5], [0, 30.0, 11.5], [0, 0, 1]]),
+        dist_coeffs=np.array([0.05, 0.01, 0.0, 0.0]),
+        image_size=(32, 24),
+        roi_corners=np.array([[5.0, 4.0], [27.0, 5.0], [26.0, 20.0], [6.0, 19.0]]),
+        roi_size=(16, 12),
+        alpha=0.6,
+        reference=rng.integers(0, 256, size=(12, 16, 3), dtype=np.uint8),
+    )
+    path = calib.save(tmp_path / "left.json")
+    cfg = _config(
+        [tmp_path / "episode_0.hdf5"],
+        tmp_path / "ds",
+        tactile_cameras={"left_finger": "tactile_left"},
+        calibration=CalibrationPaths(tactile_left=path),
+    )
+    result = import_hdf5(cfg)
+    ds = LeRobotDataset("test/h5_import", root=result.root)
+    assert ds.features[LEFT]["shape"] == (12, 16, 3)
+    rectify = TactileRectifier(calib)
+    stored = np.stack([_uint8(ds.hf_dataset[t][LEFT]) for t in range(4)])
+    np.testing.assert_array_equal(stored, np.stack([rectify(frame) for frame in raw]))
+
+    step = TactileEnhanceStep.from_dataset(result.root)
+    batch = torch.from_numpy(stored).permute(0, 3, 1, 2).float() / 255.0
+    out = step.observation({LEFT: batch})[LEFT]
+    enhancer = TactileEnhancer(calib.reference, calib.alpha, calib.gain)
+    expected = np.stack([enhancer(frame) for frame in stored]).transpose(0, 3, 1, 2) / 255.0
+    np.testing.assert_allclose(out.numpy(), expected, atol=1.01 / 255)

@@ -185,7 +185,8 @@ def test_ros2_bag_and_calibrated_tactile(tmp_path):
         reference=rng.integers(0, 256, size=(12, 16, 3), dtype=np.uint8),
     )
     calib_path = calib.save(tmp_path / "left.json")
-    topics = TopicsConfig(tactile_left="/lvtg/left", state="/joints")
+    # The same topic also feeds an extra RGB camera, unrectified.
+    topics = TopicsConfig(tactile_left="/lvtg/left", state="/joints", cameras={"wrist": "/lvtg/left"})
     cfg = _config(
         [bag], tmp_path / "ds", topics=topics, fps=10, calibration=CalibrationPaths(tactile_left=calib_path)
     )
@@ -196,7 +197,9 @@ def test_ros2_bag_and_calibrated_tactile(tmp_path):
     assert ds.features[LEFT]["shape"] == (12, 16, 3)
     stamps = {m.stamp_ns: m for m in scene["/lvtg/left"][1]}
     for row, stamp in enumerate(result.report["episodes"][0]["source_stamps_ns"][LEFT]):
-        np.testing.assert_array_equal(_uint8(ds.hf_dataset[row][LEFT]), rectify(stamps[stamp].payload["rgb"]))
+        raw = stamps[stamp].payload["rgb"]
+        np.testing.assert_array_equal(_uint8(ds.hf_dataset[row][LEFT]), rectify(raw))
+        np.testing.assert_array_equal(_uint8(ds.hf_dataset[row]["observation.images.wrist"]), raw)
     stored = load_dataset_calibrations(result.root)
     # Same calibration, stored under the dataset's own reference file name.
     renamed = "tactile_left_reference.png"

@@ -6,6 +6,7 @@ Checked against independent expectations: the features LeRobot derives, the fram
 selection of the files an `upload_folder` of the dataset root would send."""
 
 import json
+import sys
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -14,16 +15,15 @@ import numpy as np
 import pytest
 from huggingface_hub import HfApi
 from huggingface_hub.hf_api import DEFAULT_IGNORE_PATTERNS
-from lerobot.configs.dataset import DatasetRecordConfig
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
-from lvtg_doubles import JOINTS, LVTGTestArm, LVTGTestArmConfig, LVTGTestTeleopConfig
+from lvtg_doubles import JOINTS, LVTGTestArm
 from lvtg_test_sources import ROI_SIZE, make_calibration, raw_frames, write_ffv1_video, write_png_folder
 
 from lerobot_lvtg.cameras.lvtg import LVTGCameraConfig
 from lerobot_lvtg.cameras.lvtg.recording import lerobot_record_dataset_class, tactile_features_as_images
 from lerobot_lvtg.datasets.tactile_calibration import load_dataset_calibrations
-from lerobot_lvtg.scripts.lvtg_record import LVTGRecordConfig, lvtg_record
+from lerobot_lvtg.scripts.lvtg_record import lvtg_record
 from lerobot_lvtg.tactile.calibration import TactileCalibration
 from lerobot_lvtg.tactile.enhance import enhance
 from lerobot_lvtg.tactile.rectify import TactileRectifier
@@ -74,30 +74,30 @@ def recorded(tmp_path, monkeypatch):
     left_frames, right_frames = raw_frames(5, seed=1, press=True), raw_frames(4, seed=2, press=True)
     left_cal = make_calibration(reference_from=raw_frames(1, seed=9)[0])
     right_cal = make_calibration(reference_from=raw_frames(1, seed=8)[0], alpha=0.6)
-    cameras = {
-        "tactile_left": LVTGCameraConfig(
-            index_or_path=write_png_folder(tmp_path / "left_raw", left_frames), fps=30, width=96, height=72,
-            calibration_path=left_cal.save(tmp_path / "calib" / "left.json"), warmup_s=0, drift_threshold=None,
-        ),
-        "tactile_right": LVTGCameraConfig(
-            index_or_path=write_ffv1_video(tmp_path / "right_raw.avi", right_frames), fps=30, width=96,
-            height=72, calibration_path=right_cal.save(tmp_path / "calib" / "right.json"), output="enhanced",
-            warmup_s=0, drift_threshold=None,
-        ),
+    left = {
+        "type": "lvtg", "index_or_path": write_png_folder(tmp_path / "left_raw", left_frames), "fps": 30,
+        "width": 96, "height": 72, "calibration_path": left_cal.save(tmp_path / "calib" / "left.json"),
+        "warmup_s": 0, "drift_threshold": None,
     }  # fmt: skip
+    right = {
+        **left, "index_or_path": write_ffv1_video(tmp_path / "right_raw.avi", right_frames),
+        "calibration_path": right_cal.save(tmp_path / "calib" / "right.json"), "output": "enhanced",
+    }  # fmt: skip
+    cameras = json.dumps({"tactile_left": left, "tactile_right": right}, default=str)
     root = tmp_path / "dataset"
-    cfg = LVTGRecordConfig(
-        robot=LVTGTestArmConfig(cameras=cameras, calibration_dir=tmp_path / "robot_cal"),
-        teleop=LVTGTestTeleopConfig(calibration_dir=tmp_path / "teleop_cal"),
-        dataset=DatasetRecordConfig(
-            repo_id=REPO_ID, single_task="press the gel", root=root, fps=FPS, episode_time_s=1.0,
-            reset_time_s=0, num_episodes=EPISODES, video=True, push_to_hub=True, no_stamp=True,
-        ),
-        play_sounds=False,
-    )  # fmt: skip
+    # The command line of `lvtg-record`, parsed by LeRobot's parser (parser.wrap + draccus).
+    argv = [
+        "lvtg-record", "--robot.type=lvtg_test_arm", f"--robot.cameras={cameras}",
+        f"--robot.calibration_dir={tmp_path / 'robot_cal'}", "--teleop.type=lvtg_test_teleop",
+        f"--teleop.calibration_dir={tmp_path / 'teleop_cal'}", f"--dataset.repo_id={REPO_ID}",
+        "--dataset.single_task=press the gel", f"--dataset.root={root}", f"--dataset.fps={FPS}",
+        "--dataset.episode_time_s=1.0", "--dataset.reset_time_s=0", f"--dataset.num_episodes={EPISODES}",
+        "--dataset.video=true", "--dataset.push_to_hub=true", "--dataset.no_stamp=true", "--play_sounds=false",
+    ]  # fmt: skip
+    monkeypatch.setattr(sys, "argv", argv)
     hub = HubRecorder().install(monkeypatch)
     LVTGTestArm.instances.clear()
-    dataset = lvtg_record(cfg)
+    dataset = lvtg_record()
     rect_left, rect_right = TactileRectifier(left_cal), TactileRectifier(right_cal)
     expected = {
         "tactile_left": [rect_left(f) for f in left_frames],

@@ -110,6 +110,8 @@ def test_refuses_double_enhancement_and_bad_inputs(source, tmp_path):
     out = convert_dataset(source, tmp_path / "once", show_progress=False)
     with pytest.raises(CalibrationError, match="already enhanced"):
         convert_dataset(out, tmp_path / "twice", show_progress=False)
+    with pytest.raises(CalibrationError, match="already enhanced"):
+        TactileEnhanceStep.from_dataset(out)
     with pytest.raises(FileExistsError):
         convert_dataset(source, out, show_progress=False)
     with pytest.raises(CalibrationError, match="image_size"):

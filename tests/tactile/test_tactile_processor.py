@@ -2,6 +2,7 @@
 
 import json
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -14,7 +15,7 @@ from tactile_helpers import fisheye_calibration, smooth_gel
 import lerobot_lvtg  # noqa: F401  (registers the step)
 from lerobot_lvtg.tactile.calibration import CalibrationError, TactileCalibration
 from lerobot_lvtg.tactile.enhance import TactileEnhancer
-from lerobot_lvtg.tactile.processor_tactile import TactileEnhanceStep
+from lerobot_lvtg.tactile.processor_tactile import TactileEnhanceStep, _fixed_point_taps
 from lerobot_lvtg.tactile.rectify import TactileRectifier
 
 KEY_L, KEY_R = "observation.images.tactile_left", "observation.images.tactile_right"
@@ -75,6 +76,21 @@ def test_torch_matches_numpy_within_one_grey_level(two_fingers):
     assert torch.equal(out["observation.state"], obs["observation.state"])
 
 
+def test_fixed_point_remap_is_bit_exact_with_opencv():
+    """Every one of OpenCV's 32 x 32 sub-pixel cells, plus taps that fall off the frame edges."""
+    rng = np.random.default_rng(0)
+    raw = rng.integers(0, 256, (40, 50, 3), dtype=np.uint8)
+    fy, fx = np.meshgrid(np.arange(32), np.arange(32), indexing="ij")
+    map_x = (rng.integers(-1, 50, fx.shape) + fx / 32).astype(np.float32)
+    map_y = (rng.integers(-1, 40, fy.shape) + fy / 32).astype(np.float32)
+    fixed_xy, fixed_frac = cv2.convertMaps(map_x, map_y, cv2.CV_16SC2)
+    expected = cv2.remap(raw, fixed_xy, fixed_frac, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+    taps = _fixed_point_taps(torch.from_numpy(np.stack([map_x, map_y], axis=-1)), 50, 40)
+    grey = torch.from_numpy(raw).permute(2, 0, 1)[None].float()
+    got = TactileEnhanceStep.remap_fixed_point(grey, taps, [32, 32])
+    np.testing.assert_array_equal(got[0].permute(1, 2, 0).numpy(), expected)
+
+
 def test_rectify_path_matches_opencv():
     cal = fisheye_calibration(reference=smooth_gel(40, 64, 4))
     step = TactileEnhanceStep.from_calibrations({KEY_L: cal}, rectify=True)
@@ -83,26 +99,11 @@ def test_rectify_path_matches_opencv():
     raws = np.clip(raws + rng.normal(0, 3, raws.shape), 0, 255).astype(np.uint8)
     rectifier = TactileRectifier(cal)
     enhancer = TactileEnhancer(cal.reference, cal.alpha, cal.gain)
-    rectified = np.stack([rectifier(r) for r in raws])
-    expected = np.stack([enhancer(r) for r in rectified])
+    expected = np.stack([enhancer(rectifier(r)) for r in raws])
     out = step.observation({KEY_L: _to_tensor(raws)})[KEY_L]
     assert out.shape == (3, 3, 40, 64)
-    got = _to_uint8(out)
-    # The rectified frames agree within 1 grey level with OpenCV's fixed-point remap ...
-    x = torch.nn.functional.grid_sample(
-        _to_tensor(raws) * 255,
-        step._buffers(KEY_L, torch.device("cpu"))[3].expand(3, -1, -1, -1),
-        align_corners=True,
-    )
-    torch_rect = torch.round(x.clamp(0, 255)).permute(0, 2, 3, 1).numpy()
-    assert np.abs(torch_rect - rectified).max() <= 1
-    # ... and so does the enhancement wherever the rectified pixel is identical; a 1-level rectification
-    # difference is amplified by the gain on the difference channels only.
-    same = (torch_rect == rectified).all(axis=-1)
-    assert same.mean() > 0.97
-    diff = np.abs(got.astype(int) - expected.astype(int))
-    assert diff[same].max() <= 1
-    assert diff.max() <= np.ceil(cal.gain) + 1
+    diff = np.abs(_to_uint8(out).astype(int) - expected.astype(int))
+    assert diff.max() <= 1 and (diff > 0).mean() < 0.01
 
 
 def test_transform_features_reports_rectified_shape():

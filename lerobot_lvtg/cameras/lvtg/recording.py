@@ -130,8 +130,8 @@ def dataset_card_description(root: str | Path) -> str:
         return ""
     content = json.loads(path.read_text())
     lines = [
-        "Visuo-tactile dataset recorded with LVTG tactile fingers ([lerobot_lvtg](https://pypi.org/project/"
-        "lerobot_policy_lvtg/)). Each finger's calibration (fisheye intrinsics, gel ROI, no-contact "
+        "Visuo-tactile dataset recorded with LVTG tactile fingers (`lerobot_lvtg`, distribution "
+        "`lerobot_policy_lvtg`). Each finger's calibration (fisheye intrinsics, gel ROI, no-contact "
         "reference, alpha) travels with the data in `meta/lvtg_calibration/`; load it with "
         "`lerobot_lvtg.datasets.tactile_calibration.load_dataset_calibrations(root)`.",
         "",

@@ -1,0 +1,117 @@
+"""Training throughput of the LVTG encoder on CPU vs the FLOP bound of its two ResNet-18 passes.
+
+For 224x224 and 640x480 inputs (the paper's resolution) and both tactile fingers, one training step is
+forward + backward + AdamW on a batch, with f_v run on the RGB frames ("no cache") or replaced by cached f_v
+features ("cached", `--cache_visual_features=true`). The FLOP bound is measured, in this run, as the
+machine's fp32 matmul throughput divided by the FLOPs of one training sample, counted by
+`torch.utils.flop_counter.FlopCounterMode` on the same step (f_v forward; f_t forward + backward per finger).
+Data loading is not included (the step consumes in-memory tensors).
+
+Usage:
+    python benchmarks/bench_encoder.py [--threads 2] [--batch 2]
+"""
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from lerobot_lvtg.encoder.configuration_lvtg_encoder import LVTGEncoderConfig
+from lerobot_lvtg.encoder.modeling_lvtg_encoder import VISUAL_FEATURES_KEY, LVTGEncoder
+
+KEYS = ("observation.images.front", "observation.images.tactile_left", "observation.images.tactile_right")
+
+
+def matmul_gflops(n: int = 1024, repeats: int = 10) -> float:
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    a @ b
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        a @ b
+        times.append(time.perf_counter() - t0)
+    return 2 * n**3 / statistics.median(times) / 1e9
+
+
+def make_batch(batch: int, h: int, w: int, cached: bool, model: LVTGEncoder) -> dict:
+    out = {k: torch.rand(batch, 3, h, w) for k in KEYS}
+    out["observation.state"] = torch.randn(batch, 7)
+    if cached:
+        out[VISUAL_FEATURES_KEY] = model.visual_features(out.pop(KEYS[0]))
+    return out
+
+
+def train_step(model: LVTGEncoder, opt: torch.optim.Optimizer, batch: dict) -> None:
+    loss, _ = model(batch)
+    opt.zero_grad()
+    loss.backward()
+    opt.step()
+
+
+def bench(h: int, w: int, batch: int, cached: bool, steps: int) -> dict:
+    torch.manual_seed(0)
+    model = LVTGEncoder(LVTGEncoderConfig()).train()
+    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-4)
+    data = make_batch(batch, h, w, cached, model)
+    with FlopCounterMode(display=False) as counter:
+        loss, _ = model(data)
+        loss.backward()
+    flops_per_sample = counter.get_total_flops() / batch
+    train_step(model, opt, data)  # warm-up
+    times = []
+    for _ in range(steps):
+        t0 = time.perf_counter()
+        train_step(model, opt, data)
+        times.append(time.perf_counter() - t0)
+    return {"samples_per_s": batch / statistics.median(times), "gflop_per_sample": flops_per_sample / 1e9}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--batch", type=int, default=2)
+    parser.add_argument("--steps", type=int, default=2, help="timed steps per setting (after one warm-up)")
+    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "encoder.json")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+
+    peak_before = matmul_gflops()
+    rows = []
+    for h, w in ((224, 224), (480, 640)):
+        for cached in (False, True):
+            r = bench(h, w, args.batch, cached, args.steps)
+            rows.append({"resolution": f"{w}x{h}", "cached_visual_features": cached, **r})
+    peak = max(peak_before, matmul_gflops())  # the machine is shared: take the better of two measurements
+    for r in rows:
+        r["flop_bound_samples_per_s"] = peak / r["gflop_per_sample"]
+        r["fraction_of_bound"] = r["samples_per_s"] / r["flop_bound_samples_per_s"]
+    for h_w in ("224x224", "640x480"):
+        base, fast = (r for r in rows if r["resolution"] == h_w)
+        fast["speedup_vs_uncached"] = fast["samples_per_s"] / base["samples_per_s"]
+
+    print(
+        f"matmul fp32: {peak:.1f} GFLOP/s on {args.threads} thread(s); batch {args.batch}; 2 tactile fingers"
+    )
+    print(
+        f"{'resolution':<11}{'f_v cache':<10}{'GFLOP/sample':>13}{'samples/s':>11}{'bound':>9}{'of bound':>10}{'speed-up':>10}"
+    )
+    for r in rows:
+        speedup = f"{r['speedup_vs_uncached']:.2f}x" if "speedup_vs_uncached" in r else "-"
+        print(
+            f"{r['resolution']:<11}{'yes' if r['cached_visual_features'] else 'no':<10}{r['gflop_per_sample']:>13.1f}"
+            f"{r['samples_per_s']:>11.3f}{r['flop_bound_samples_per_s']:>9.3f}{r['fraction_of_bound']:>10.0%}{speedup:>10}"
+        )
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    result = {"matmul_gflops": peak, "threads": args.threads, "batch_size": args.batch, "rows": rows}
+    tmp = args.out.with_name(f".{args.out.name}.tmp")
+    tmp.write_text(json.dumps(result, indent=2))
+    tmp.replace(args.out)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
