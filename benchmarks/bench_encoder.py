@@ -52,22 +52,80 @@ def train_step(model: LVTGEncoder, opt: torch.optim.Optimizer, batch: dict) -> N
     opt.step()
 
 
-def bench(h: int, w: int, batch: int, cached: bool, steps: int) -> dict:
-    torch.manual_seed(0)
-    model = LVTGEncoder(LVTGEncoderConfig()).train()
-    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-4)
-    data = make_batch(batch, h, w, cached, model)
-    with FlopCounterMode(display=False) as counter:
-        loss, _ = model(data)
-        loss.backward()
-    flops_per_sample = counter.get_total_flops() / batch
-    train_step(model, opt, data)  # warm-up
-    times = []
+def bench_pair(h: int, w: int, batch: int, steps: int) -> list[dict]:
+    """Uncached and cached steps at one resolution, interleaved (A, B, A, B, ...) so that the load of the
+    shared machine hits both alike; returns one row per variant."""
+    variants = []
+    for cached in (False, True):
+        torch.manual_seed(0)
+        model = LVTGEncoder(LVTGEncoderConfig()).train()
+        opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-4)
+        data = make_batch(batch, h, w, cached, model)
+        with FlopCounterMode(display=False) as counter:
+            loss, _ = model(data)
+            loss.backward()
+        train_step(model, opt, data)  # warm-up
+        variants.append(
+            {"model": model, "opt": opt, "data": data, "flops": counter.get_total_flops(), "times": []}
+        )
     for _ in range(steps):
-        t0 = time.perf_counter()
-        train_step(model, opt, data)
-        times.append(time.perf_counter() - t0)
-    return {"samples_per_s": batch / statistics.median(times), "gflop_per_sample": flops_per_sample / 1e9}
+        for v in variants:
+            t0 = time.perf_counter()
+            train_step(v["model"], v["opt"], v["data"])
+            v["times"].append(time.perf_counter() - t0)
+    return [
+        {
+            "resolution": f"{w}x{h}",
+            "cached_visual_features": cached,
+            "samples_per_s": batch / statistics.median(v["times"]),
+            "gflop_per_sample": v["flops"] / batch / 1e9,
+        }
+        for cached, v in zip((False, True), variants, strict=True)
+    ]
+
+
+def bench_pipeline(steps: int, batch: int) -> list[dict]:
+    """End-to-end `pretrain` steps (data loading, video decoding, enhancement, update) on the synthetic
+    64x64 dataset, with and without cached f_v features; median of the steps after the first."""
+    import tempfile
+
+    from lerobot.configs.default import DatasetConfig
+
+    from lerobot_lvtg.datasets.synthetic import build_synthetic_dataset
+    from lerobot_lvtg.encoder.data import AugmentationConfig
+    from lerobot_lvtg.encoder.evaluation import RetrievalEvalConfig
+    from lerobot_lvtg.encoder.training import LVTGPretrainConfig, pretrain
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        ds = build_synthetic_dataset(Path(tmp) / "ds")
+        for cached in (False, True):
+            cfg = LVTGPretrainConfig(
+                dataset=DatasetConfig(repo_id=ds.repo_id, root=str(ds.root), video_backend="pyav"),
+                output_dir=Path(tmp) / f"run{int(cached)}",
+                steps=steps,
+                batch_size=batch,
+                num_workers=0,
+                save_freq=0,
+                augmentation=AugmentationConfig(visual=False),
+                cache_visual_features=cached,
+                eval=RetrievalEvalConfig(enable=False),
+                progress_bar=False,
+            )
+            t0 = time.perf_counter()
+            result = pretrain(cfg)
+            total = time.perf_counter() - t0
+            times = [result.step_seconds[s] for s in sorted(result.step_seconds)[1:]]
+            rows.append(
+                {
+                    "resolution": "64x64 (dataset)",
+                    "cached_visual_features": cached,
+                    "samples_per_s": batch / statistics.median(times),
+                    "run_seconds_incl_setup": total,
+                }
+            )
+    rows[1]["speedup_vs_uncached"] = rows[1]["samples_per_s"] / rows[0]["samples_per_s"]
+    return rows
 
 
 def main() -> None:
@@ -75,16 +133,16 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--batch", type=int, default=2)
     parser.add_argument("--steps", type=int, default=2, help="timed steps per setting (after one warm-up)")
+    parser.add_argument("--pipeline", action="store_true", help="also time end-to-end lvtg-pretrain steps")
+    parser.add_argument("--pipeline_steps", type=int, default=8)
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "encoder.json")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
     peak_before = matmul_gflops()
     rows = []
-    for h, w in ((224, 224), (480, 640)):
-        for cached in (False, True):
-            r = bench(h, w, args.batch, cached, args.steps)
-            rows.append({"resolution": f"{w}x{h}", "cached_visual_features": cached, **r})
+    for h, w, steps in ((224, 224, args.steps + 1), (480, 640, args.steps)):
+        rows += bench_pair(h, w, args.batch, steps)
     peak = max(peak_before, matmul_gflops())  # the machine is shared: take the better of two measurements
     for r in rows:
         r["flop_bound_samples_per_s"] = peak / r["gflop_per_sample"]
@@ -105,8 +163,19 @@ def main() -> None:
             f"{r['resolution']:<11}{'yes' if r['cached_visual_features'] else 'no':<10}{r['gflop_per_sample']:>13.1f}"
             f"{r['samples_per_s']:>11.3f}{r['flop_bound_samples_per_s']:>9.3f}{r['fraction_of_bound']:>10.0%}{speedup:>10}"
         )
-    args.out.parent.mkdir(parents=True, exist_ok=True)
     result = {"matmul_gflops": peak, "threads": args.threads, "batch_size": args.batch, "rows": rows}
+    if args.pipeline:
+        pipe = bench_pipeline(args.pipeline_steps, 16)
+        print(
+            "end-to-end lvtg-pretrain steps, synthetic 64x64 dataset, batch 16 (data + enhancement + update):"
+        )
+        for r in pipe:
+            speedup = f"{r['speedup_vs_uncached']:.2f}x" if "speedup_vs_uncached" in r else "-"
+            print(
+                f"  f_v cache {'yes' if r['cached_visual_features'] else 'no ':<4} {r['samples_per_s']:8.2f} samples/s  {speedup}"
+            )
+        result["pipeline"] = pipe
+    args.out.parent.mkdir(parents=True, exist_ok=True)
     tmp = args.out.with_name(f".{args.out.name}.tmp")
     tmp.write_text(json.dumps(result, indent=2))
     tmp.replace(args.out)

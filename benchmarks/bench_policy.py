@@ -168,6 +168,7 @@ def time_cases(args) -> dict:
     return {
         name: {
             "step_s_median": statistics.median(steps[name]),
+            "step_s_min": min(steps[name]),
             "select_action_s_median": statistics.median(latency[name]),
             "trainable_params_m": sum(p.numel() for p in built[name][0].parameters() if p.requires_grad)
             / 1e6,
@@ -178,8 +179,6 @@ def time_cases(args) -> dict:
 
 def peak_memory(name: str, args) -> float:
     """Peak memory (MB) of one case over two training steps and a select_action, in this process."""
-    import resource
-
     import torch
 
     torch.set_num_threads(args.threads)
@@ -192,7 +191,12 @@ def peak_memory(name: str, args) -> float:
     select_action(policy, batch)
     if device.type == "cuda":
         return torch.cuda.max_memory_allocated() / 2**20
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    # VmHWM (peak resident set of this process image); getrusage's ru_maxrss would carry the parent's
+    # peak over fork + exec.
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
 
 
 def _encoder(args) -> Path:
@@ -218,7 +222,7 @@ def main() -> None:
     p.add_argument("--width", type=int, default=128)
     p.add_argument("--dim_model", type=int, default=128)
     p.add_argument("--chunk_size", type=int, default=48)
-    p.add_argument("--rounds", type=int, default=5, help="timed rounds (each runs every case once)")
+    p.add_argument("--rounds", type=int, default=8, help="timed rounds (each runs every case once)")
     p.add_argument("--warmup", type=int, default=1)
     p.add_argument("--skip_memory", action="store_true", help="skip the per-case peak-memory subprocesses")
     p.add_argument("--case", help=argparse.SUPPRESS)
@@ -230,10 +234,10 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         args.tmp = tmp
-        results = time_cases(args)
-        for name in CASES:
+        memory = {}
+        for name in CASES:  # before the timing run, while this process is small
             if args.skip_memory:
-                results[name]["peak_memory_mb"] = float("nan")
+                memory[name] = {"peak_memory_mb": float("nan")}
                 continue
             cmd = [sys.executable, __file__, f"--case={name}"]
             cmd += [f"--{k}={v}" for k, v in vars(args).items() if k not in ("case", "skip_memory")]
@@ -241,8 +245,11 @@ def main() -> None:
             out = subprocess.run(cmd, capture_output=True, text=True, env=env)
             if out.returncode != 0:
                 raise RuntimeError(f"case {name!r} failed:\n{out.stderr[-3000:]}")
-            results[name].update(json.loads(out.stdout.strip().splitlines()[-1]))
+            memory[name] = json.loads(out.stdout.strip().splitlines()[-1])
             print(f"  peak memory of {name}", flush=True)
+        results = time_cases(args)
+        for name in CASES:
+            results[name].update(memory[name])
 
     vision = results["act (RGB only)"]["step_s_median"]
     streams = results["act (RGB + tactile as cameras)"]["step_s_median"]

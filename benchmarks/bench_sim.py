@@ -31,7 +31,7 @@ def env_steps_per_second(
     rates = []
     for r in range(repeats):
         env.reset(seed=r)
-        ctl = make_expert(env.task, np.random.default_rng(r))
+        ctl = make_expert(env.sim_task, np.random.default_rng(r))
         ctl.reset()
         env.step(ctl.act())  # first render builds the GL context: not timed
         t0 = time.perf_counter()
@@ -41,7 +41,7 @@ def env_steps_per_second(
             n += 1
             if term or trunc:
                 env.reset(seed=r + 100 + n)
-                ctl = make_expert(env.task, np.random.default_rng(n))
+                ctl = make_expert(env.sim_task, np.random.default_rng(n))
                 ctl.reset()
         rates.append(n / (time.perf_counter() - t0))
     env.close()

@@ -92,6 +92,7 @@ def episode_split(
 
 def episode_rows(dataset, episodes: list[int]) -> list[int]:
     """Dataset row indices of the given episodes (the dataset must be loaded with all episodes)."""
+    dataset.meta.ensure_readable()  # a dataset object that was just written has no episode table loaded
     eps = dataset.meta.episodes
     rows: list[int] = []
     for e in episodes:

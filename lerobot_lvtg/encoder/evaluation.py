@@ -293,11 +293,15 @@ def format_table(results: dict) -> str:
     for k in keys:
         chance = results["chance_top1"] if k.endswith("top1") else results[f"chance_{k.rsplit('_', 1)[1]}"]
         lines.append(f"{k:<24}{results['trained'][k]:>10.3f}{results['untrained'][k]:>11.3f}{chance:>9.3f}")
-    for which in ("v", "t"):
+    probes = [w for w in ("v", "t") if f"contact_probe_{w}" in results["trained"]]
+    for which in probes:
         key = f"contact_probe_{which}"
-        if key in results["trained"]:
-            lines.append(
-                f"{key + ' acc':<24}{results['trained'][key]['accuracy']:>10.3f}"
-                f"{results['untrained'][key]['accuracy']:>11.3f}{results['trained'][key]['majority_baseline']:>9.3f}"
-            )
+        lines.append(
+            f"{key + ' acc*':<24}{results['trained'][key]['accuracy']:>10.3f}"
+            f"{results['untrained'][key]['accuracy']:>11.3f}{results['trained'][key]['majority_baseline']:>9.3f}"
+        )
+    if probes:
+        lines.append(
+            "* linear probe of contact on held-out rows; its chance column is the majority-class rate"
+        )
     return "\n".join(lines)

@@ -144,12 +144,14 @@ class LVTGPretrainConfig:
 
 @dataclass
 class PretrainResult:
-    """What `pretrain` returns: the final checkpoint, the per-step losses of this run and the metrics."""
+    """What `pretrain` returns: the final checkpoint, the per-step losses and wall times (data + update,
+    without checkpointing) of this run, and the evaluation metrics."""
 
     checkpoint_dir: Path
     output_dir: Path
     losses: dict[int, float]
     metrics: dict | None
+    step_seconds: dict[int, float] = field(default_factory=dict)
 
 
 # -------------------------------------------------------------------------------------- checkpoints
@@ -357,6 +359,13 @@ def pretrain(cfg: LVTGPretrainConfig, stop_after_step: int | None = None) -> Pre
             raise ValueError(
                 f"The encoder config of {ckpt} differs from this run's; resume with the same `--encoder.*` options."
             )
+        saved = json.loads((ckpt / PRETRAINED_MODEL_DIR / TRAIN_CONFIG_FILE).read_text())
+        for name in ("seed", "batch_size", "val_fraction", "val_episodes"):
+            if saved.get(name) != getattr(cfg, name):
+                logger.warning(
+                    f"Resuming with `{name}`={getattr(cfg, name)!r} but the checkpoint was trained with "
+                    f"{saved.get(name)!r}: the batch order (and split) will not continue the original run."
+                )
         logger.info(f"Resuming from {ckpt}.")
     else:
         torch.manual_seed(cfg.seed)
@@ -423,7 +432,9 @@ def pretrain(cfg: LVTGPretrainConfig, stop_after_step: int | None = None) -> Pre
         pbar = tqdm(total=cfg.steps, initial=start_step, desc="lvtg-pretrain", dynamic_ncols=True)
     data_iter = iter(loader)
     window_t, window_n = time.perf_counter(), 0
+    step_seconds: dict[int, float] = {}
     while step < end:
+        t_step = time.perf_counter()
         batch = prepare_batch(next(data_iter), device, tactile_input, augment, visual_cache, rank, world)
         loss, info = ddp_model(batch)
         accelerator.backward(loss)
@@ -435,6 +446,7 @@ def pretrain(cfg: LVTGPretrainConfig, stop_after_step: int | None = None) -> Pre
         model.clamp_logit_scale_()
         step += 1
         losses[step] = info["loss"]
+        step_seconds[step] = time.perf_counter() - t_step
         window_n += cfg.batch_size
         if pbar is not None:
             pbar.update(1)
@@ -516,4 +528,4 @@ def pretrain(cfg: LVTGPretrainConfig, stop_after_step: int | None = None) -> Pre
     accelerator.wait_for_everyone()
     if not math.isfinite(losses.get(step, 0.0)):
         raise FloatingPointError(f"Loss is not finite at step {step}.")
-    return PretrainResult(last_ckpt, output_dir, losses, metrics)
+    return PretrainResult(last_ckpt, output_dir, losses, metrics, step_seconds)

@@ -188,7 +188,7 @@ def _table(results: dict) -> str:
     lines.append("")
     lines.append("Stage 2 (lerobot-train act_lvtg), held-out episodes:")
     header = (
-        f"  {'variant':<26}{'train loss':>11}{'held-out L1':>13}{'action MAE':>12}{'MAE, touch shuffled':>21}"
+        f"  {'variant':<26}{'train L1':>11}{'held-out L1':>13}{'action MAE':>12}{'MAE, touch shuffled':>21}"
     )
     lines.append(header)
     for variant, res in results["policies"].items():

@@ -19,10 +19,12 @@ lvtg-pretrain \
     --num_workers=4 --save_freq=1000 --wandb.enable=false
 ```
 
-Data parallel over several GPUs (negatives are the global batch, `--batch_size` is global):
+Data parallel (negatives are the global batch, `--batch_size` is global and split over the processes; on a
+machine without GPUs the same command runs CPU processes with the gloo backend):
 
 ```shell
-accelerate launch --num_processes=2 -m lerobot_lvtg.scripts.lvtg_pretrain --dataset.repo_id=... --batch_size=256
+accelerate launch --multi_gpu --num_processes=2 -m lerobot_lvtg.scripts.lvtg_pretrain \
+    --dataset.repo_id=... --batch_size=256
 ```
 """
 

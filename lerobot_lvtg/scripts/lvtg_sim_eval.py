@@ -131,7 +131,7 @@ def evaluate_policy(cfg: SimEvalConfig, seeds) -> list:
                     break
             results.append(EpisodeResult(
                 seed=int(seed), success=info["is_success"], steps=info["step"], slip_count=info["slip_count"],
-                damage_count=info["damage_count"], failure=info["failure"], params=dict(env.task.params),
+                damage_count=info["damage_count"], failure=info["failure"], params=dict(env.sim_task.params),
             ))  # fmt: skip
     finally:
         env.close()

@@ -1,8 +1,9 @@
 """Write a `LeRobotDataset` of scripted sim episodes directly, in parallel processes (`lvtg-sim-generate`).
 
 `lerobot-record` paces itself in real time (fine for a smoke test with `--robot.type=lvtg_sim`); this
-writes the same format as fast as the sim runs: worker processes simulate and render episodes, the parent
-writes them with LeRobot's own `LeRobotDataset.create / add_frame / save_episode / finalize`. The front
+writes the same format as fast as the sim runs: each worker process simulates its share of the episodes and
+writes them with LeRobot's own `LeRobotDataset.create / add_frame / save_episode / finalize` (so video and
+PNG encoding run in parallel too), and LeRobot's `aggregate_datasets` merges the shards in seed order. The front
 camera is stored as video, the tactile frames losslessly as PNG images (AV1 would smear gel contact), and
 the sim fingers' calibration is stored with the dataset (`meta/lvtg_calibration/`), as a recorded dataset
 would carry its fingers' calibration. Per-episode outcomes and hidden parameters go to
@@ -19,6 +20,7 @@ import json
 import logging
 import multiprocessing as mp
 import os
+import queue
 import shutil
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -48,7 +50,7 @@ class SimGenerateConfig:
     controller: str = "expert"  # "expert" (reads touch) or "blind" (fixed squeeze/depth baseline)
     blind_value: float | None = None  # the blind constant; None = tuned with `tune_blind` first
     seed: int = 0  # episode i uses seed + i
-    num_workers: int = 2  # simulation processes (the parent writes)
+    num_workers: int = 2  # processes, each simulating and writing a shard
     only_successful: bool = False  # drop failed episodes (the expert rarely fails)
     overwrite: bool = False  # delete an existing dataset root first
 
@@ -79,30 +81,100 @@ def dataset_features(env_cfg: LVTGSimEnvConfig, video: bool) -> dict:
     return features
 
 
-_WORKER_ENV = None  # one env per worker process
+def write_shard(shard: dict, progress=None) -> list[dict]:
+    """Simulate and write one shard of episodes into its own `LeRobotDataset` (one per worker process).
 
+    Returns the kept episodes' outcomes; `progress.put(1)` after each simulated episode (for the bar).
+    """
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-def _simulate(job: tuple[dict, str, int, float | None]):
-    """Worker: simulate one episode and return its arrays (the env is built once per process)."""
-    global _WORKER_ENV
-    env_kwargs, controller, seed, blind_value = job
     from lerobot_lvtg.sim.env import LVTGSimEnv
     from lerobot_lvtg.sim.rollout import run_episode
 
-    if _WORKER_ENV is None:
-        _WORKER_ENV = LVTGSimEnv(**env_kwargs)
-    return run_episode(_WORKER_ENV, controller, seed, blind_value, record=True)
+    env = LVTGSimEnv(**shard["env_kwargs"])
+    dataset = LeRobotDataset.create(
+        repo_id=shard["repo_id"], fps=SIM_FPS, features=shard["features"], root=shard["root"],
+        robot_type="lvtg_sim", use_videos=shard["video"], image_writer_threads=2,
+    )  # fmt: skip
+    outcomes = []
+    try:
+        for seed in shard["seeds"]:
+            result, frames = run_episode(env, shard["controller"], seed, shard["blind_value"], record=True)
+            if progress is not None:
+                progress.put(1)
+            if shard["only_successful"] and not result.success:
+                continue
+            for t in range(len(frames[ACTION])):
+                frame = {OBS_STATE: frames["agent_pos"][t], ACTION: frames[ACTION][t], "task": shard["task"]}
+                for cam, images in frames["pixels"].items():
+                    frame[f"{OBS_IMAGES}.{cam}"] = images[t]
+                dataset.add_frame(frame)
+            dataset.save_episode()
+            outcomes.append(asdict(result))
+    finally:
+        dataset.finalize()
+        env.close()
+    return outcomes
+
+
+def _shard_worker(shard: dict, progress, results) -> None:
+    """Process entry point: write a shard, report its outcomes (or the error) to the parent."""
+    try:
+        results.put((shard["index"], write_shard(shard, progress), None))
+    except BaseException as e:  # the parent re-raises it with the worker's traceback
+        import traceback
+
+        results.put((shard["index"], None, f"{type(e).__name__}: {e}\n{traceback.format_exc()}"))
+
+
+def _run_shards(shards: list[dict], total: int, desc: str) -> list[list[dict]]:
+    """Run the shards in parallel processes with one progress bar; outcomes in shard order."""
+    from tqdm import tqdm
+
+    ctx = mp.get_context("spawn")
+    progress, results = ctx.Queue(), ctx.Queue()
+    procs = [ctx.Process(target=_shard_worker, args=(s, progress, results), daemon=True) for s in shards]
+    for proc in procs:
+        proc.start()
+    done: dict[int, list[dict]] = {}
+    try:
+        with tqdm(total=total, desc=desc, unit="ep") as bar:
+            while len(done) < len(shards):
+                while not progress.empty():
+                    bar.update(progress.get())
+                try:
+                    index, outcomes, error = results.get(timeout=0.2)
+                except queue.Empty:
+                    if any(p.exitcode not in (None, 0) for p in procs):
+                        raise RuntimeError("a generator worker process died") from None
+                    continue
+                if error is not None:
+                    raise RuntimeError(f"generator worker {index} failed: {error}")
+                done[index] = outcomes
+            while not progress.empty():
+                bar.update(progress.get())
+    finally:
+        for proc in procs:
+            if proc.is_alive():
+                proc.terminate()
+            proc.join()
+    return [done[i] for i in range(len(shards))]
 
 
 def generate(cfg: SimGenerateConfig) -> Path:
-    """Generate the dataset; returns its root."""
+    """Generate the dataset; returns its root.
+
+    One worker writes the dataset directly; several workers each write a shard (contiguous seeds, so the
+    merged episode order is the seed order) that LeRobot's `aggregate_datasets` then merges.
+    """
+    from lerobot.datasets.aggregate import aggregate_datasets
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from lerobot.utils.constants import HF_LEROBOT_HOME
-    from tqdm import tqdm
 
     from lerobot_lvtg.datasets.tactile_calibration import save_dataset_calibrations
     from lerobot_lvtg.sim.fingers import sim_finger_calibration
     from lerobot_lvtg.sim.rollout import tune_blind
+    from lerobot_lvtg.sim.tasks import task_class
 
     root = Path(cfg.dataset.root) if cfg.dataset.root else HF_LEROBOT_HOME / cfg.dataset.repo_id
     if root.exists():
@@ -117,57 +189,63 @@ def generate(cfg: SimGenerateConfig) -> Path:
 
     env_kwargs = {"task": cfg.env.task, **cfg.env.gym_kwargs}
     env_kwargs.pop("max_episode_steps")
-    features = dataset_features(cfg.env, cfg.dataset.video)
-    from lerobot_lvtg.sim.tasks import task_class
-
-    description = task_class(cfg.env.task).description
+    n = cfg.dataset.num_episodes
+    workers = min(cfg.num_workers, n)
     # Write into a temporary folder beside the target and rename at the end: a crash leaves no half dataset.
-    tmp_root = root.with_name(f".{root.name}.tmp-{os.getpid()}")
-    if tmp_root.exists():
-        shutil.rmtree(tmp_root)
-    tmp_root.parent.mkdir(parents=True, exist_ok=True)
-    dataset = LeRobotDataset.create(
-        repo_id=cfg.dataset.repo_id, fps=SIM_FPS, features=features, root=tmp_root, robot_type="lvtg_sim",
-        use_videos=cfg.dataset.video, image_writer_threads=2,
-    )  # fmt: skip
-    jobs = [(env_kwargs, cfg.controller, cfg.seed + i, blind_value) for i in range(cfg.dataset.num_episodes)]
-    outcomes = []
-    ctx = mp.get_context("spawn")
-    pool = ctx.Pool(cfg.num_workers) if cfg.num_workers > 1 else None
-    ok = False
+    tmp = root.with_name(f".{root.name}.tmp-{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    bounds = np.linspace(0, n, workers + 1).round().astype(int)
+    shards = [
+        {"index": k, "root": tmp / ("dataset" if workers == 1 else f"shard_{k}"),
+         "repo_id": cfg.dataset.repo_id if workers == 1 else f"{cfg.dataset.repo_id}_shard{k}",
+         "seeds": [cfg.seed + i for i in range(bounds[k], bounds[k + 1])], "env_kwargs": env_kwargs,
+         "features": dataset_features(cfg.env, cfg.dataset.video), "video": cfg.dataset.video,
+         "controller": cfg.controller, "blind_value": blind_value, "only_successful": cfg.only_successful,
+         "task": task_class(cfg.env.task).description}
+        for k in range(workers)
+    ]  # fmt: skip
     try:
-        results = pool.imap(_simulate, jobs) if pool is not None else map(_simulate, jobs)
-        for result, frames in tqdm(results, total=len(jobs), desc=f"lvtg_sim {cfg.env.task}", unit="ep"):
-            if cfg.only_successful and not result.success:
-                continue
-            for t in range(len(frames[ACTION])):
-                frame = {OBS_STATE: frames["agent_pos"][t], ACTION: frames[ACTION][t], "task": description}
-                for cam, images in frames["pixels"].items():
-                    frame[f"{OBS_IMAGES}.{cam}"] = images[t]
-                dataset.add_frame(frame)
-            dataset.save_episode()
-            outcomes.append({"episode_index": len(outcomes), **asdict(result)})
-        ok = True
+        if workers == 1:
+            from tqdm import tqdm
+
+            with tqdm(total=n, desc=f"lvtg_sim {cfg.env.task}", unit="ep") as bar:
+                outcome_lists = [write_shard(shards[0], _BarProgress(bar))]
+        else:
+            outcome_lists = _run_shards(shards, n, f"lvtg_sim {cfg.env.task} ({workers} processes)")
+        outcomes = [o for lst in outcome_lists for o in lst]
+        if not outcomes:
+            raise RuntimeError("no episode was kept (all failed and --only_successful=true)")
+        final = tmp / "dataset"
+        if workers > 1:
+            kept = [s for s, lst in zip(shards, outcome_lists, strict=True) if lst]
+            aggregate_datasets(
+                repo_ids=[s["repo_id"] for s in kept], aggr_repo_id=cfg.dataset.repo_id,
+                roots=[s["root"] for s in kept], aggr_root=final,
+            )  # fmt: skip
+        cams = {f: sim_finger_calibration(f.split("_")[1]) for f in ("tactile_left", "tactile_right")}
+        save_dataset_calibrations(final, cams, representations=dict.fromkeys(cams, cfg.env.tactile))
+        lines = "".join(json.dumps({"episode_index": i, **o}) + "\n" for i, o in enumerate(outcomes))
+        (final / "meta" / "lvtg_sim_episodes.jsonl").write_text(lines)
+        os.replace(final, root)
     finally:
-        if pool is not None:
-            pool.terminate()
-        dataset.finalize()
-        if not ok:
-            shutil.rmtree(tmp_root, ignore_errors=True)
-    if not outcomes:
-        shutil.rmtree(tmp_root)
-        raise RuntimeError("no episode was kept (all failed and --only_successful=true)")
-    cams = {f: sim_finger_calibration(f.split("_")[1]) for f in ("tactile_left", "tactile_right")}
-    save_dataset_calibrations(tmp_root, cams, representations=dict.fromkeys(cams, cfg.env.tactile))
-    lines = "".join(json.dumps(o) + "\n" for o in outcomes)
-    (tmp_root / "meta" / "lvtg_sim_episodes.jsonl").write_text(lines)
-    os.replace(tmp_root, root)
+        shutil.rmtree(tmp, ignore_errors=True)
     rate = np.mean([o["success"] for o in outcomes])
     logging.info("wrote %d episodes to %s (controller %s, success rate %.2f)", len(outcomes), root,
                  cfg.controller, rate)  # fmt: skip
     if cfg.dataset.push_to_hub:
         LeRobotDataset(cfg.dataset.repo_id, root=root).push_to_hub()
     return root
+
+
+class _BarProgress:
+    """`put(n)` adapter from the shard writer to a tqdm bar (single-process case)."""
+
+    def __init__(self, bar):
+        self.bar = bar
+
+    def put(self, n: int) -> None:
+        self.bar.update(n)
 
 
 @parser.wrap()

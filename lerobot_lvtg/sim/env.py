@@ -105,7 +105,8 @@ class LVTGSimEnv(gym.Env):
         self.wrist = bool(wrist)
         self.render_mode = render_mode
         self.physics = Physics(cls.object_spec, plate=cls.plate, wrist=self.wrist)
-        self.task: SimTask = cls(self.physics)
+        self.sim_task: SimTask = cls(self.physics)
+        self.task = task  # LeRobot reads `task` / `task_description` from envs
         self._max_episode_steps = int(episode_length or cls.max_steps)
         self.task_description = cls.description
         self._renderers = None
@@ -204,13 +205,13 @@ class LVTGSimEnv(gym.Env):
         """Start an episode; `options={"params": {...}}` fixes the hidden parameters (tests, replays)."""
         super().reset(seed=seed)
         params = (options or {}).get("params")
-        self.task.reset(self.np_random, params)
+        self.sim_task.reset(self.np_random, params)
         self._noise_rng = np.random.default_rng(int(self.np_random.integers(2**63)))
         self._done = False
         return self._observation(), self._info(None)
 
     def _info(self, events) -> dict:
-        s = self.task.state
+        s = self.sim_task.state
         info = {
             "is_success": bool(events is not None and events.success),
             "slip": bool(events is not None and events.slip),
@@ -228,12 +229,12 @@ class LVTGSimEnv(gym.Env):
             raise ValueError(f"lvtg_sim action must have 4 values [x, y, z, grip], got shape {action.shape}")
         if not np.all(np.isfinite(action)):
             raise ValueError(f"lvtg_sim action must be finite, got {action.tolist()}")
-        self.task.before_step()
-        self.physics.step(action, self.task.substep)
-        self.task.state.step += 1
-        events = self.task.evaluate()
+        self.sim_task.before_step()
+        self.physics.step(action, self.sim_task.substep)
+        self.sim_task.state.step += 1
+        events = self.sim_task.evaluate()
         terminated = bool(events.success or events.failed)
-        truncated = self.task.state.step >= self._max_episode_steps and not terminated
+        truncated = self.sim_task.state.step >= self._max_episode_steps and not terminated
         reward = 1.0 if events.success else 0.0
         return self._observation(), reward, terminated, truncated, self._info(events)
 

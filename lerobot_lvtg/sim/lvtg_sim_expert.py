@@ -63,7 +63,7 @@ class LVTGSimExpert(Teleoperator):
             # The robot starts the next episode on the next action; plan for that one.
             robot.send_action_reset()
         if robot.episode != self._episode:
-            task = robot.env.task
+            task = robot.env.sim_task
             rng = np.random.default_rng([self.config.seed, robot.episode])
             if self.config.controller == "expert":
                 self._controller = make_expert(task, rng)

@@ -32,11 +32,11 @@ class EpisodeResult:
 def make_controller(env: LVTGSimEnv, controller: str, seed: int, blind_value: float | None = None):
     rng = np.random.default_rng([seed, 7])
     if controller == "expert":
-        return make_expert(env.task, rng)
+        return make_expert(env.sim_task, rng)
     if controller == "blind":
         if blind_value is None:
             raise ValueError("the blind controller needs `blind_value` (see `tune_blind`)")
-        return make_blind(env.task, blind_value, rng)
+        return make_blind(env.sim_task, blind_value, rng)
     raise ValueError(f"`controller` must be 'expert' or 'blind', got {controller!r}")
 
 
@@ -62,7 +62,7 @@ def run_episode(env: LVTGSimEnv, controller: str, seed: int, blind_value: float 
             break
     result = EpisodeResult(
         seed=seed, success=bool(info["is_success"]), steps=int(info["step"]), slip_count=info["slip_count"],
-        damage_count=info["damage_count"], failure=info["failure"], params=dict(env.task.params),
+        damage_count=info["damage_count"], failure=info["failure"], params=dict(env.sim_task.params),
     )  # fmt: skip
     if not record:
         return result, None

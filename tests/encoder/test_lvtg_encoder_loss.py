@@ -23,7 +23,9 @@ def paper_loss(v: torch.Tensor, t: torch.Tensor, tau: float) -> float:
     for i in range(b):
         num = math.exp(dot(v[i], t[i]) / tau)
         total += math.log(num / sum(math.exp(dot(v[i], t[k]) / tau) for k in range(b)))
-        total += math.log(math.exp(dot(t[i], v[i]) / tau) / sum(math.exp(dot(t[i], v[k]) / tau) for k in range(b)))
+        total += math.log(
+            math.exp(dot(t[i], v[i]) / tau) / sum(math.exp(dot(t[i], v[k]) / tau) for k in range(b))
+        )
     return -total / (2 * b)
 
 

@@ -1,5 +1,7 @@
 """LVTGEncoder: frozen f_v, fusion, input checks, save/load and the Hub (patched)."""
 
+import json
+from pathlib import Path
 from types import SimpleNamespace
 
 import huggingface_hub
@@ -54,7 +56,7 @@ def test_visual_tower_is_bit_identical_after_training_steps(bn_mode):
 
 def test_towers_start_from_the_same_weights_file_and_loading_never_reads_it(tmp_path, monkeypatch):
     torch.manual_seed(3)
-    reference = {k: v for k, v in torchvision.models.resnet18().state_dict().items()}
+    reference = dict(torchvision.models.resnet18().state_dict())
     weights = tmp_path / "resnet18.safetensors"
     save_file(reference, str(weights))
     cfg = LVTGEncoderConfig(embed_dim=16, pretrained_backbone_weights=str(weights))
@@ -88,7 +90,10 @@ def test_save_load_gives_bit_identical_embeddings(tmp_path):
     cfg = LVTGEncoderConfig(embed_dim=16, visual_image_size=(16, 16), tactile_fusion="mean")
     model = LVTGEncoder(cfg)
     model.set_normalization(
-        state_mean=torch.arange(7.0), state_std=torch.full((7,), 2.0), tactile_mean=[0.1, 0.2, 0.3], tactile_std=[0.5] * 3
+        state_mean=torch.arange(7.0),
+        state_std=torch.full((7,), 2.0),
+        tactile_mean=[0.1, 0.2, 0.3],
+        tactile_std=[0.5] * 3,
     )
     with torch.no_grad():
         model.logit_scale.fill_(3.0)
@@ -96,7 +101,11 @@ def test_save_load_gives_bit_identical_embeddings(tmp_path):
     batch = _batch(size=(24, 24))
     v, t = model.encode_visual(batch[FRONT]), model.encode_tactile(batch, batch[STATE])
     model.save_pretrained(tmp_path / "enc")
-    assert sorted(p.name for p in (tmp_path / "enc").iterdir()) == ["README.md", "config.json", "model.safetensors"]
+    assert sorted(p.name for p in (tmp_path / "enc").iterdir()) == [
+        "README.md",
+        "config.json",
+        "model.safetensors",
+    ]
     loaded = LVTGEncoder.from_pretrained(tmp_path / "enc")
     assert loaded.config == cfg and not loaded.training
     assert torch.equal(loaded.encode_visual(batch[FRONT]), v)
@@ -110,7 +119,9 @@ def test_tactile_fusion_and_feature_maps():
     batch = _batch(size=(32, 32))
     concat = LVTGEncoder(LVTGEncoderConfig(embed_dim=16, tactile_fusion="concat")).eval()
     mean = LVTGEncoder(LVTGEncoderConfig(embed_dim=16, tactile_fusion="mean")).eval()
-    mean.load_state_dict({k: v for k, v in concat.state_dict().items() if not k.startswith("g_t")}, strict=False)
+    mean.load_state_dict(
+        {k: v for k, v in concat.state_dict().items() if not k.startswith("g_t")}, strict=False
+    )
     with torch.no_grad():
         x = (batch[LEFT] - concat.tactile_mean) / concat.tactile_std
         y = (batch[RIGHT] - concat.tactile_mean) / concat.tactile_std
@@ -150,7 +161,7 @@ def test_push_to_hub_uploads_weights_config_and_card(tmp_path, monkeypatch):
 
     def fake_upload_folder(self, *, repo_id, folder_path, **kwargs):
         uploaded["repo_id"] = repo_id
-        uploaded["files"] = {p.name: p.read_bytes() for p in sorted(__import__("pathlib").Path(folder_path).iterdir())}
+        uploaded["files"] = {p.name: p.read_bytes() for p in sorted(Path(folder_path).iterdir())}
         return "https://huggingface.co/fake/commit"
 
     monkeypatch.setattr(huggingface_hub.HfApi, "create_repo", fake_create_repo)
@@ -167,7 +178,7 @@ def test_push_to_hub_uploads_weights_config_and_card(tmp_path, monkeypatch):
     assert set(uploaded["files"]) == {"README.md", "config.json", "model.safetensors"}
     card = uploaded["files"]["README.md"].decode()
     assert "someone/lvtg_cups" in card and '"batch_size": 128' in card and "0.42" in card
-    config = LVTGEncoderConfig.from_dict(__import__("json").loads(uploaded["files"]["config.json"]))
+    config = LVTGEncoderConfig.from_dict(json.loads(uploaded["files"]["config.json"]))
     assert config == model.config
     (tmp_path / "model.safetensors").write_bytes(uploaded["files"]["model.safetensors"])
     state = load_file(str(tmp_path / "model.safetensors"))

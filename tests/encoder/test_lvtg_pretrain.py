@@ -2,6 +2,8 @@
 
 import json
 import sys
+from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -21,7 +23,7 @@ from lerobot_lvtg.tactile.enhance import TactileEnhancer
 
 LEFT, RIGHT = "observation.images.tactile_left", "observation.images.tactile_right"
 # Fixed margin: mean top-1 retrieval (both directions) of the trained encoder over the untrained one.
-RETRIEVAL_MARGIN = 0.12
+RETRIEVAL_MARGIN = 0.15
 
 
 def _mean_top1(result: dict) -> float:
@@ -38,7 +40,7 @@ def test_short_training_beats_untrained_retrieval_by_a_fixed_margin(trained_run)
 
 def test_run_records_representation_stats_split_and_card(trained_run, synthetic_dataset):
     ckpt = trained_run.checkpoint_dir
-    assert ckpt.name == "000060" and (ckpt.parent / LAST_CHECKPOINT_LINK).resolve() == ckpt
+    assert ckpt.name == "000100" and (ckpt.parent / LAST_CHECKPOINT_LINK).resolve() == ckpt
     model = LVTGEncoder.from_pretrained(ckpt / PRETRAINED_MODEL_DIR)
     cfg = model.config
     calibrations = load_dataset_calibrations(synthetic_dataset.root)
@@ -47,7 +49,11 @@ def test_run_records_representation_stats_split_and_card(trained_run, synthetic_
         LEFT: calibrations["tactile_left"].content_hash(),
         RIGHT: calibrations["tactile_right"].content_hash(),
     }
-    assert cfg.input_shapes == {"observation.images.front": [3, 64, 64], LEFT: [3, 48, 64], RIGHT: [3, 48, 64]}
+    assert cfg.input_shapes == {
+        "observation.images.front": [3, 64, 64],
+        LEFT: [3, 48, 64],
+        RIGHT: [3, 48, 64],
+    }
     stats = synthetic_dataset.meta.stats["observation.state"]
     np.testing.assert_allclose(model.state_mean.numpy(), stats["mean"], rtol=1e-6)
     np.testing.assert_allclose(model.state_std.numpy(), stats["std"], rtol=1e-6)
@@ -56,7 +62,9 @@ def test_run_records_representation_stats_split_and_card(trained_run, synthetic_
     card = (ckpt / PRETRAINED_MODEL_DIR / "README.md").read_text()
     assert "local/lvtg_synthetic" in card and "rgb_to_tactile_top1" in card and '"batch_size": 16' in card
     eval_dir = trained_run.output_dir / "eval"
-    assert json.loads((eval_dir / "eval_encoder.json").read_text())["trained"] == trained_run.metrics["trained"]
+    assert (
+        json.loads((eval_dir / "eval_encoder.json").read_text())["trained"] == trained_run.metrics["trained"]
+    )
     assert (eval_dir / "embedding_map.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
@@ -72,7 +80,9 @@ def test_tactile_input_is_the_enhanced_image(synthetic_dataset):
         expected = TactileEnhancer(cal.reference, cal.alpha, cal.gain)(frame)
         np.testing.assert_allclose(out[key][0].permute(1, 2, 0).numpy() * 255, expected, atol=1.0)
     as_stored = make_tactile_input(synthetic_dataset.root, [LEFT], "as_stored")
-    assert as_stored.representation == "as_stored" and torch.equal(as_stored({LEFT: row[LEFT]})[LEFT], row[LEFT])
+    assert as_stored.representation == "as_stored" and torch.equal(
+        as_stored({LEFT: row[LEFT]})[LEFT], row[LEFT]
+    )
 
 
 def test_contact_linear_probe(trained_run, synthetic_dataset, synthetic_spec):
@@ -113,7 +123,9 @@ def test_resume_reproduces_the_uninterrupted_next_step_loss(reference_run, synth
     assert resumed.losses == {k: reference_run.losses[k] for k in (3, 4)}  # bit-exact
 
 
-def test_kill_during_checkpoint_write_keeps_last_complete(reference_run, synthetic_dataset, tmp_path, monkeypatch):
+def test_kill_during_checkpoint_write_keeps_last_complete(
+    reference_run, synthetic_dataset, tmp_path, monkeypatch
+):
     out = tmp_path / "run"
     real_save = training.save_training_state
     calls = []
@@ -129,7 +141,10 @@ def test_kill_during_checkpoint_write_keeps_last_complete(reference_run, synthet
         pretrain(tiny_pretrain_config(synthetic_dataset, out))
     ckpts = out / CHECKPOINTS_DIR
     assert (ckpts / LAST_CHECKPOINT_LINK).resolve().name == "000002"
-    assert sorted(p.name for p in ckpts.iterdir() if not p.name.startswith(".")) == ["000002", LAST_CHECKPOINT_LINK]
+    assert sorted(p.name for p in ckpts.iterdir() if not p.name.startswith(".")) == [
+        "000002",
+        LAST_CHECKPOINT_LINK,
+    ]
     monkeypatch.setattr(training, "save_training_state", real_save)
     resumed = pretrain(tiny_pretrain_config(synthetic_dataset, out, resume=True))
     assert resumed.losses == {k: reference_run.losses[k] for k in (3, 4)}
@@ -146,7 +161,9 @@ def test_bad_dataset_and_config_errors(synthetic_dataset, tmp_path):
         pretrain(cfg(encoder=LVTGEncoderConfig(state_key="observation.joints")))
     with pytest.raises(ValueError, match=r"observation\.state.*\(7,\).*state_dim.*6"):
         pretrain(cfg(encoder=LVTGEncoderConfig(state_dim=6)))
-    with pytest.raises(ValueError, match=r"`batch_size` 500 is larger than the training split: 160 frames in 4"):
+    with pytest.raises(
+        ValueError, match=r"`batch_size` 500 is larger than the training split: 160 frames in 4"
+    ):
         pretrain(cfg(batch_size=500))
     with pytest.raises(ValueError, match="augmentation.visual=false"):
         cfg(cache_visual_features=True, augmentation=AugmentationConfig(visual=True))
@@ -159,7 +176,22 @@ def test_bad_dataset_and_config_errors(synthetic_dataset, tmp_path):
 
 
 def test_cli_pretrain_then_eval_encoder(synthetic_dataset, tmp_path, monkeypatch):
+    import huggingface_hub
+
     from lerobot_lvtg.scripts import lvtg_eval_encoder, lvtg_pretrain
+
+    uploaded = {}
+
+    def fake_upload_folder(self, *, repo_id, folder_path, **kwargs):
+        uploaded.update(
+            {p.name: p.read_text() for p in Path(folder_path).iterdir() if p.suffix in (".md", ".json")}
+        )
+        uploaded["repo_id"] = repo_id
+
+    monkeypatch.setattr(
+        huggingface_hub.HfApi, "create_repo", lambda self, repo_id, **kw: SimpleNamespace(repo_id=repo_id)
+    )
+    monkeypatch.setattr(huggingface_hub.HfApi, "upload_folder", fake_upload_folder)
 
     out = tmp_path / "cli"
     common = [f"--dataset.repo_id={synthetic_dataset.repo_id}", f"--dataset.root={synthetic_dataset.root}"]
@@ -170,9 +202,12 @@ def test_cli_pretrain_then_eval_encoder(synthetic_dataset, tmp_path, monkeypatch
          "--optimizer.lr=1e-4", "--seed=3", "--save_freq=1", "--val_episodes=[5]", "--wandb.enable=false",
          "--encoder.visual_image_size=[16,16]", "--encoder.tactile_image_size=[16,16]", "--encoder.embed_dim=16",
          "--encoder.tactile_fusion=mean", "--scheduler.type=constant_with_warmup", "--scheduler.num_warmup_steps=1",
-         "--eval.num_candidates=8", "--progress_bar=false"],
+         "--eval.num_candidates=8", "--progress_bar=false", "--push_to_hub=true", "--repo_id=someone/lvtg-enc"],
     )  # fmt: skip
     lvtg_pretrain.main()
+    # The pushed card carries the dataset, the training config and the held-out metrics.
+    assert uploaded["repo_id"] == "someone/lvtg-enc" and "config.json" in uploaded
+    assert "local/lvtg_synthetic" in uploaded["README.md"] and "rgb_to_tactile_top1" in uploaded["README.md"]
     ckpt = out / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK / PRETRAINED_MODEL_DIR
     assert LVTGEncoder.from_pretrained(ckpt).config.tactile_fusion == "mean"
     train_cfg = json.loads((ckpt / "train_config.json").read_text())

@@ -12,6 +12,7 @@ import socket
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import pytest
 from tiny_pretrain import tiny_pretrain_config
@@ -50,20 +51,27 @@ def test_two_process_loss_equals_single_process_loss(synthetic_dataset, tmp_path
     script = tmp_path / "worker.py"
     script.write_text(
         WORKER.format(
-            tests_dir=os.path.dirname(__file__), repo_id=synthetic_dataset.repo_id, root=str(synthetic_dataset.root), out=out
+            tests_dir=os.path.dirname(__file__),
+            repo_id=synthetic_dataset.repo_id,
+            root=str(synthetic_dataset.root),
+            out=out,
         )
     )
     port = _free_port()
     procs = []
     for rank in range(2):
         env = dict(os.environ, RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE="2", LOCAL_WORLD_SIZE="2")
-        env.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), OMP_NUM_THREADS="1", CUDA_VISIBLE_DEVICES="")
-        procs.append(subprocess.Popen([sys.executable, str(script)], env=env, stderr=subprocess.PIPE, text=True))
+        env.update(
+            MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), OMP_NUM_THREADS="1", CUDA_VISIBLE_DEVICES=""
+        )
+        procs.append(
+            subprocess.Popen([sys.executable, str(script)], env=env, stderr=subprocess.PIPE, text=True)
+        )
     for p in procs:
         _, err = p.communicate(timeout=300)
         assert p.returncode == 0, err[-3000:]
     for rank in range(2):
-        got = json.loads(open(f"{out}.rank{rank}.json").read())
+        got = json.loads(Path(f"{out}.rank{rank}.json").read_text())
         assert got["world"] == 2
         losses = {int(k): v for k, v in got["losses"].items()}
         assert losses[1] == pytest.approx(single.losses[1], rel=1e-6, abs=1e-6)

@@ -56,7 +56,7 @@ def trained_run(synthetic_dataset, tmp_path_factory):
     cfg = tiny_pretrain_config(
         synthetic_dataset,
         out,
-        steps=60,
+        steps=100,
         batch_size=16,
         save_freq=0,
         cache_visual_features=True,

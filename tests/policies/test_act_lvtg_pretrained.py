@@ -153,3 +153,37 @@ def test_mismatched_encoder_config_is_rejected_naming_the_key(overrides, config_
     cfg = tiny_lvtg_config(tactile_mode="pretrained", tactile_encoder_config=enc_cfg.to_dict(), **config_kw)
     with pytest.raises(ValueError, match=match):
         ACTLVTGPolicy(cfg)
+
+
+def test_pretrained_mode_through_lerobot_factories(tmp_path, synthetic_dataset):
+    """make_policy + make_pre_post_processors on the synthetic dataset, as lerobot-train runs them."""
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+    from lerobot.utils.constants import ACTION
+
+    from lerobot_lvtg.datasets.tactile_calibration import load_dataset_calibrations
+
+    calibrations = load_dataset_calibrations(synthetic_dataset.root)
+    hashes = {f"observation.images.{name}": c.content_hash() for name, c in calibrations.items()}
+    _save_encoder(tmp_path / "enc", tactile_calibration_hashes=hashes)
+    cfg = tiny_lvtg_config(tactile_mode="pretrained", tactile_encoder_path=str(tmp_path / "enc"))
+    cfg.input_features = {}  # inferred from the dataset, as in lerobot-train
+    policy = make_policy(cfg, ds_meta=synthetic_dataset.meta)
+    pre, post = make_pre_post_processors(cfg, dataset_stats=synthetic_dataset.meta.stats)
+    assert "TactileEnhanceStep" in [type(s).__name__ for s in pre.steps]
+    item = synthetic_dataset[60]
+    batch = {k: v for k, v in item.items() if k.startswith("observation.")}
+    batch[ACTION] = item[ACTION][None].repeat(5, 1)  # a chunk of 5
+    batch["action_is_pad"] = torch.zeros(5, dtype=torch.bool)
+    batch = {k: v[None] for k, v in batch.items()}
+    loss, parts = policy.forward(pre(batch))
+    assert torch.isfinite(loss) and "l1_loss" in parts
+    action = post(policy.select_action(pre({k: v for k, v in batch.items() if k.startswith("observation.")})))
+    assert action.shape == (1, 7)
+
+    # An encoder trained with another calibration would see other enhanced frames: refused, naming the key.
+    _save_encoder(tmp_path / "enc2", tactile_calibration_hashes={**hashes, TACTILE_LEFT_KEY: "0" * 64})
+    cfg2 = tiny_lvtg_config(tactile_mode="pretrained", tactile_encoder_path=str(tmp_path / "enc2"))
+    cfg2.input_features = {}
+    make_policy(cfg2, ds_meta=synthetic_dataset.meta)
+    with pytest.raises(ValueError, match="observation.images.tactile_left"):
+        make_pre_post_processors(cfg2, dataset_stats=synthetic_dataset.meta.stats)

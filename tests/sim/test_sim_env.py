@@ -11,7 +11,7 @@ from lerobot_lvtg.sim.experts import make_expert
 
 def _rollout(env, seed, steps):
     obs, _ = env.reset(seed=seed)
-    ctl = make_expert(env.task, np.random.default_rng(seed))
+    ctl = make_expert(env.sim_task, np.random.default_rng(seed))
     ctl.reset()
     trace = [obs]
     for _ in range(steps):
@@ -82,7 +82,7 @@ def test_grip_force_shows_in_touch_but_not_in_proprioception(env):
     results = []
     for k in (250.0, 1500.0):
         env.reset(seed=0, options={"params": {**params, "stiffness": k}})
-        gz = env.task.grasp_height()
+        gz = env.sim_task.grasp_height()
         for t in range(40):  # descend, then close to 1.5 mm past the faces and hold still
             grip = 0.026 if t < 20 else max(0.018 - 0.0015, 0.026 - 0.0006 * (t - 19))
             obs, *_ = env.step(np.array([0.0, 0.0, gz, grip], np.float32))

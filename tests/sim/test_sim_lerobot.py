@@ -106,7 +106,7 @@ def test_lerobot_record_with_sim_robot_and_expert_teleop(tmp_path):
         play_sounds=False,
     )  # fmt: skip
     ds = record(cfg)
-    assert ds.meta.total_episodes == 1 and ds.meta.total_frames >= 20
+    assert ds.meta.total_episodes == 1 and ds.meta.total_frames >= 10  # real-time paced: 30 when idle
     assert ds.meta.features["observation.state"]["names"] == [
         "hand_x.pos",
         "hand_y.pos",
@@ -155,3 +155,29 @@ def test_lerobot_eval_runs_a_tiny_act_lvtg_checkpoint(sim_dataset, tmp_path):
     metrics = json.loads(out_json.read_text())
     assert metrics["episodes"] == 2 and len(metrics["per_episode"]) == 2
     assert {"completion_rate", "duration_s", "slip_count", "damage_count", "efficiency"} <= set(metrics)
+
+
+def test_teleop_without_its_robot_names_the_id(tmp_path):
+    from lerobot.robots.utils import make_robot_from_config
+    from lerobot.teleoperators.utils import make_teleoperator_from_config
+
+    from lerobot_lvtg.sim.config_lvtg_sim_expert import LVTGSimExpertConfig
+    from lerobot_lvtg.sim.config_lvtg_sim_robot import LVTGSimRobotConfig
+
+    teleop = make_teleoperator_from_config(LVTGSimExpertConfig(id="lonely", calibration_dir=tmp_path))
+    teleop.connect()
+    with pytest.raises(RuntimeError, match="'lonely'"):
+        teleop.get_action()
+    robot = make_robot_from_config(LVTGSimRobotConfig(id="lonely", task="wipe", calibration_dir=tmp_path))
+    robot.connect()
+    try:
+        action = teleop.get_action()
+        assert set(action) == set(robot.action_features)
+        with pytest.raises(ValueError, match="missing"):
+            robot.send_action({"hand_x.pos": 0.0})
+        twin = make_robot_from_config(LVTGSimRobotConfig(id="lonely", calibration_dir=tmp_path))
+        with pytest.raises(RuntimeError, match="already connected"):
+            twin.connect()
+    finally:
+        robot.disconnect()
+        teleop.disconnect()

@@ -45,7 +45,7 @@ def test_fragile_grasp_break_is_detected():
     assert terminated and infos[-1]["damage"] and infos[-1]["failure"] == "damage"
     assert infos[-1]["damage_count"] == 1 and not infos[-1]["is_success"]
     assert sum(i["damage"] for i in infos) == 1  # one event, not one per step
-    assert env.task.state.broken
+    assert env.sim_task.state.broken
 
 
 def test_fragile_grasp_slip_is_detected():
@@ -62,8 +62,8 @@ def test_fragile_grasp_success_is_detected():
     assert terminated and infos[-1]["is_success"] and infos[-1]["failure"] == ""
     assert not any(i["is_success"] for i in infos[:-1])
     # Success means lifted >= 6 cm for 20 steps with the box intact.
-    assert env.physics.object_pos()[2] - env.task.object_spec.half_size[2] >= 0.06
-    assert not env.task.state.broken
+    assert env.physics.object_pos()[2] - env.sim_task.object_spec.half_size[2] >= 0.06
+    assert not env.sim_task.state.broken
 
 
 WIPE = {"height": 0.008, "tilt": 0.0, "plate_y": 0.0}

@@ -317,7 +317,7 @@ class ACTLVTG(ACT):
             self.decoder.register_forward_pre_hook(self._extend_decoder_memory_pos, with_kwargs=True)
 
     def _extend_encoder_input(self, module, args, kwargs):
-        # ACT.forward calls self.encoder(tokens, pos_embed=pos) (modeling_act.py L495): append ours.
+        # ACT.forward calls self.encoder(tokens, pos_embed=pos) (modeling_act.py L493): append ours.
         if self._extra is None:
             return None
         tokens, pos = self._extra
@@ -326,7 +326,7 @@ class ACTLVTG(ACT):
         return (torch.cat([x, tokens]),), kwargs
 
     def _extend_decoder_memory_pos(self, module, args, kwargs):
-        # The decoder cross-attends to the encoder output, which now includes our tokens (L502-507).
+        # The decoder cross-attends to the encoder output, which now includes our tokens (L500-505).
         if self._extra is None:
             return None
         _, pos = self._extra
