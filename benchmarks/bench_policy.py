@@ -251,30 +251,30 @@ def main() -> None:
         for name in CASES:
             results[name].update(memory[name])
 
-    vision = results["act (RGB only)"]["step_s_median"]
-    streams = results["act (RGB + tactile as cameras)"]["step_s_median"]
+    base = {stat: results["act (RGB only)"][f"step_s_{stat}"] for stat in ("median", "min")}
+    same = {stat: results["act (RGB + tactile as cameras)"][f"step_s_{stat}"] for stat in ("median", "min")}
     print(
         f"\nact_lvtg vs LeRobot act, {args.device}, {args.threads} threads, batch {args.batch_size}, "
-        f"{args.height}x{args.width} images (RGB + 2 tactile), dim_model {args.dim_model}, chunk {args.chunk_size}"
+        f"{args.height}x{args.width} images (RGB + 2 tactile), dim_model {args.dim_model}, chunk {args.chunk_size}, "
+        f"{args.rounds} interleaved rounds"
     )
-    print(f"{'configuration':<34}{'step s':>9}{'x act':>7}{'x act+cams':>11}{'select_action s':>17}"
-          f"{'peak MB':>9}{'train. M':>10}")  # fmt: skip
+    print(f"{'configuration':<32}{'step s':>8}{'x act':>7}{'x act+cams':>11}{'(min: x act':>12}{'x act+cams)':>12}"
+          f"{'select_action s':>16}{'peak MB':>9}{'train. M':>9}")  # fmt: skip
     for name, r in results.items():
-        r["step_vs_act_rgb"] = r["step_s_median"] / vision
-        r["step_vs_act_same_streams"] = r["step_s_median"] / streams
+        for stat in ("median", "min"):
+            r[f"step_vs_act_rgb_{stat}"] = r[f"step_s_{stat}"] / base[stat]
+            r[f"step_vs_act_same_streams_{stat}"] = r[f"step_s_{stat}"] / same[stat]
         print(
-            f"{name:<34}{r['step_s_median']:>9.3f}{r['step_vs_act_rgb']:>7.2f}{r['step_vs_act_same_streams']:>11.2f}"
-            f"{r['select_action_s_median']:>17.4f}{r['peak_memory_mb']:>9.0f}{r['trainable_params_m']:>10.2f}"
+            f"{name:<32}{r['step_s_median']:>8.3f}{r['step_vs_act_rgb_median']:>7.2f}"
+            f"{r['step_vs_act_same_streams_median']:>11.2f}{r['step_vs_act_rgb_min']:>12.2f}"
+            f"{r['step_vs_act_same_streams_min']:>12.2f}{r['select_action_s_median']:>16.4f}"
+            f"{r['peak_memory_mb']:>9.0f}{r['trainable_params_m']:>9.2f}"
         )
+    pre, cached = results["act_lvtg pretrained"], results["act_lvtg pretrained + cache"]
     targets = {
-        "pretrained <= 1.3x act with the same image streams": results["act_lvtg pretrained"][
-            "step_vs_act_same_streams"
-        ]
+        "pretrained <= 1.3x act with the same image streams (medians)": pre["step_vs_act_same_streams_median"]
         <= 1.3,
-        "pretrained + cache <= 1.0x vision-only act": results["act_lvtg pretrained + cache"][
-            "step_vs_act_rgb"
-        ]
-        <= 1.0,
+        "pretrained + cache <= 1.0x vision-only act (medians)": cached["step_vs_act_rgb_median"] <= 1.0,
     }
     for target, ok in targets.items():
         print(f"target {target}: {'met' if ok else 'NOT met'}")

@@ -152,6 +152,8 @@ def main() -> None:
     ap.add_argument("--preset", choices=sorted(PRESETS), default="smoke")
     ap.add_argument("--tasks", nargs="*", choices=TASKS)
     ap.add_argument("--seeds", nargs="*", type=int)
+    for key in ("demos", "pretrain_steps", "train_steps", "eval_episodes"):
+        ap.add_argument(f"--{key}", type=int, help="override the preset's value")
     ap.add_argument("--batch_size", type=int, default=8)
     ap.add_argument("--work_dir", type=Path, help="keep datasets and checkpoints here (default: a temp dir)")
     args = ap.parse_args()
@@ -160,6 +162,12 @@ def main() -> None:
         p["tasks"] = args.tasks
     if args.seeds:
         p["seeds"] = args.seeds
+    overridden = False
+    for key in ("demos", "pretrain_steps", "train_steps", "eval_episodes"):
+        if getattr(args, key) is not None:
+            p[key] = getattr(args, key)
+            overridden = True
+    name = "custom" if overridden else args.preset
     work = args.work_dir or Path(tempfile.mkdtemp(prefix="lvtg_sim_protocol_"))
     work.mkdir(parents=True, exist_ok=True)
     log = work / "protocol.log"
@@ -167,24 +175,24 @@ def main() -> None:
     results = {t: {s: one_seed(t, s, p, work, log, args.batch_size) for s in p["seeds"]} for t in p["tasks"]}
     summary, md = table(results, p["tasks"])
     wall = time.perf_counter() - t0
-    header = (f"lvtg_sim protocol, preset {args.preset!r}: {p['demos']} demos/task, encoder {p['pretrain_steps']} "
+    header = (f"lvtg_sim protocol, budget {name!r}: {p['demos']} demos/task, encoder {p['pretrain_steps']} "
               f"steps, policies {p['train_steps']} steps (batch {args.batch_size}), {p['eval_episodes']} eval "
               f"episodes, seeds {p['seeds']}; wall {wall / 60:.1f} min on {os.cpu_count()} CPU cores")  # fmt: skip
     print(header)
     print(md)
     payload = {
         "command": "python benchmarks/bench_sim_protocol.py " + " ".join(sys.argv[1:]),
-        "preset": args.preset, "budget": p, "batch_size": args.batch_size, "policy_args": POLICY_ARGS,
+        "preset": name, "budget": p, "batch_size": args.batch_size, "policy_args": POLICY_ARGS,
         "summary": summary, "per_seed": {t: {str(s): r for s, r in v.items()} for t, v in results.items()},
         "wall_s": wall, "table_markdown": md, "header": header,
     }  # fmt: skip
     RESULTS.mkdir(parents=True, exist_ok=True)
-    for name, text in ((f"sim_protocol_{args.preset}.json", json.dumps(payload, indent=2, default=float)),
-                       (f"sim_protocol_{args.preset}.md", header + "\n\n" + md + "\n")):  # fmt: skip
-        tmp = RESULTS / (name + ".tmp")
+    for fname, text in ((f"sim_protocol_{name}.json", json.dumps(payload, indent=2, default=float)),
+                        (f"sim_protocol_{name}.md", header + "\n\n" + md + "\n")):  # fmt: skip
+        tmp = RESULTS / (fname + ".tmp")
         tmp.write_text(text)
-        os.replace(tmp, RESULTS / name)
-    print(f"wrote {RESULTS}/sim_protocol_{args.preset}.json (log: {log})")
+        os.replace(tmp, RESULTS / fname)
+    print(f"wrote {RESULTS}/sim_protocol_{name}.json (log: {log})")
 
 
 if __name__ == "__main__":

@@ -38,6 +38,7 @@ from lerobot.utils.utils import init_logging
 
 VARIANTS = {"vision": "ACT (vision-only)", "raw": "+Tactile, no pretraining", "pretrained": "+Pretraining"}
 REPO_ID = "local/lvtg_synthetic"
+DEMO_MARKER = ".lvtg_demo"
 
 
 @dataclass
@@ -45,8 +46,9 @@ class DemoConfig:
     """`lvtg-demo` options.
 
     Args:
-        output_dir: Run folder (dataset, encoder, policies, results); must not exist unless `overwrite`.
-        overwrite: Delete `output_dir` first.
+        output_dir: Run folder (dataset, encoder, policies, results). A folder from a previous demo run is
+            replaced; any other existing folder is an error unless `overwrite`.
+        overwrite: Delete an existing `output_dir` first.
         num_episodes: Episodes of the synthetic dataset.
         episode_length: Frames per episode.
         held_out_episodes: Last episodes kept out of pretraining and policy training, for evaluation.
@@ -215,10 +217,12 @@ def demo(cfg: DemoConfig) -> dict:
     start = time.monotonic()
     out = Path(cfg.output_dir)
     if out.exists():
-        if not cfg.overwrite:
+        # A previous demo run (marked) is replaced, so `make demo` can be rerun; anything else is kept.
+        if not (cfg.overwrite or (out / DEMO_MARKER).is_file()):
             raise FileExistsError(f"{out} exists; pass --overwrite=true or another --output_dir.")
         shutil.rmtree(out)
     out.mkdir(parents=True)
+    (out / DEMO_MARKER).write_text("written by lvtg-demo; the folder is replaced by the next run\n")
     logs = out / "logs"
     logs.mkdir()
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled"}

@@ -10,6 +10,7 @@ are imported only in `create_envs` (each `AsyncVectorEnv` worker then builds its
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import partial
 
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
@@ -104,8 +105,28 @@ class LVTGSimEnvConfig(EnvConfig):
         }
 
     def create_envs(self, n_envs: int, use_async_envs: bool = False):
-        """Register ``gym_lvtg_sim/<task>`` (imports MuJoCo) and build the vector env LeRobot's way."""
-        from lerobot_lvtg.sim.env import register_gym_envs
+        """Build the vector env LeRobot's way (`EnvConfig.create_envs`), with a module-level factory.
 
-        register_gym_envs()
-        return super().create_envs(n_envs, use_async_envs)
+        The base class's factory calls `gym.make(gym_id)` in each worker; an `AsyncVectorEnv` worker
+        (forkserver) is a fresh process where our gym ids are not registered yet, so the factory registers
+        them itself (importing MuJoCo there, not here).
+        """
+        import gymnasium as gym
+
+        env_cls = gym.vector.AsyncVectorEnv if (use_async_envs and n_envs > 1) else gym.vector.SyncVectorEnv
+        factory = partial(make_gym_env, self.task, self.disable_env_checker, self.gym_kwargs)
+        extra = {"context": "forkserver"} if env_cls is gym.vector.AsyncVectorEnv else {}
+        from gymnasium.vector import AutoresetMode
+
+        vec = env_cls([factory for _ in range(n_envs)], autoreset_mode=AutoresetMode.SAME_STEP, **extra)
+        return {self.type: {0: vec}}
+
+
+def make_gym_env(task: str, disable_env_checker: bool, gym_kwargs: dict):
+    """`gym.make("gym_lvtg_sim/<task>", **gym_kwargs)` after registering the ids (runs in each worker)."""
+    import gymnasium as gym
+
+    from lerobot_lvtg.sim.env import register_gym_envs
+
+    register_gym_envs()
+    return gym.make(f"gym_lvtg_sim/{task}", disable_env_checker=disable_env_checker, **gym_kwargs)

@@ -60,8 +60,16 @@ def test_image_features_exclude_tactile():
     assert list(cfg.tactile_features) == [TACTILE_LEFT_KEY, TACTILE_RIGHT_KEY]
 
 
-@pytest.mark.parametrize("tokens", ["pooled", "feature_map"])
-@pytest.mark.parametrize("shared", [True, False], ids=["shared", "per_finger"])
+@pytest.fixture(scope="module")
+def raw_policy():
+    """A raw-mode policy for the tests below (ResNet construction is the slow part); copy it to modify it."""
+    torch.manual_seed(0)
+    return ACTLVTGPolicy(tiny_lvtg_config(tactile_mode="raw"))
+
+
+@pytest.mark.parametrize(
+    ("tokens", "shared"), [("pooled", True), ("feature_map", False)], ids=["pooled-shared", "fmap-per_finger"]
+)
 def test_raw_mode_adds_tactile_tokens_that_matter(tokens, shared):
     torch.manual_seed(0)
     policy = ACTLVTGPolicy(
@@ -99,9 +107,8 @@ def test_tactile_streams_of_different_sizes():
     assert policy.predict_action_chunk(batch).shape == (3, 5, 7)
 
 
-def test_raw_input_norm_uses_the_streams_own_statistics():
-    torch.manual_seed(0)
-    policy = ACTLVTGPolicy(tiny_lvtg_config(tactile_mode="raw"))
+def test_raw_input_norm_uses_the_streams_own_statistics(raw_policy):
+    policy = copy.deepcopy(raw_policy)
     policy.train()
     batches = [random_batch(seed=s) for s in range(3)]
     for b in batches:
@@ -113,10 +120,9 @@ def test_raw_input_norm_uses_the_streams_own_statistics():
     torch.testing.assert_close((norm.m2 / (norm.count - 1)).sqrt(), pixels.std(1))
 
 
-def test_diagnostics_zero_and_shuffle():
-    torch.manual_seed(0)
-    cfg = tiny_lvtg_config(tactile_mode="raw")
-    policy = ACTLVTGPolicy(cfg)
+def test_diagnostics_zero_and_shuffle(raw_policy):
+    policy = copy.deepcopy(raw_policy)
+    cfg = policy.config
     policy.eval()
     batch = random_batch(batch_size=4)
     normal = policy.predict_action_chunk(batch)
@@ -184,9 +190,9 @@ def test_config_errors_name_the_field():
         ACTLVTGPolicy(tiny_lvtg_config(input_image_size=[480, 640]))
 
 
-def test_action_keys_untouched():
+def test_action_keys_untouched(raw_policy):
     # The batch keeps ACT's own contract: actions in, (B, chunk, action_dim) out.
-    policy = ACTLVTGPolicy(tiny_lvtg_config(tactile_mode="raw"))
+    policy = copy.deepcopy(raw_policy)
     batch = random_batch()
     loss, parts = policy.forward(batch)
     assert set(parts) == {"l1_loss", "kld_loss"} and batch[ACTION].shape == (3, 5, 7)

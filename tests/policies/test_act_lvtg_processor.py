@@ -110,3 +110,29 @@ def test_pretrained_mode_requires_the_encoders_calibration(tmp_path):
     )
     with pytest.raises(ValueError, match="trained on enhanced frames"):
         make_act_lvtg_pre_post_processors(cfg)
+
+
+def test_stored_representation_decides_the_enhancement(synthetic_dataset, tmp_path):
+    from lerobot_lvtg.datasets.tactile_calibration import save_dataset_calibrations
+    from lerobot_lvtg.policies.act_lvtg.processor_act_lvtg import make_tactile_enhance_step
+    from lerobot_lvtg.tactile.convert import convert_dataset
+
+    # Frames that lvtg-convert-dataset already enhanced are never enhanced a second time.
+    enhanced_root = convert_dataset(synthetic_dataset.root, tmp_path / "enhanced", show_progress=False)
+    cfg = tiny_lvtg_config(tactile_mode="raw", tactile_calibration_root=str(enhanced_root))
+    assert make_tactile_enhance_step(cfg) is None
+
+    # Frames stored raw are rectified by the same step; mixed representations are refused by name.
+    calibrations = load_dataset_calibrations(synthetic_dataset.root)
+    raw_root, mixed_root = tmp_path / "raw", tmp_path / "mixed"
+    (raw_root / "meta").mkdir(parents=True)
+    (mixed_root / "meta").mkdir(parents=True)
+    save_dataset_calibrations(raw_root, calibrations, representations=dict.fromkeys(calibrations, "raw"))
+    cfg = tiny_lvtg_config(tactile_mode="raw", tactile_calibration_root=str(raw_root))
+    assert make_tactile_enhance_step(cfg).rectify is True
+    save_dataset_calibrations(
+        mixed_root, calibrations, representations={"tactile_left": "raw", "tactile_right": "rectified"}
+    )
+    cfg = tiny_lvtg_config(tactile_mode="raw", tactile_calibration_root=str(mixed_root))
+    with pytest.raises(ValueError, match="mixed representations"):
+        make_tactile_enhance_step(cfg)

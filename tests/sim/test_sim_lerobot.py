@@ -36,15 +36,21 @@ def test_env_config_is_registered_and_validates():
         LVTGSimEnvConfig(fps=30)
 
 
-def test_lerobot_make_env_builds_a_working_vector_env():
-    envs = make_env(LVTGSimEnvConfig(task="wipe", image_size=32), n_envs=1)
+def test_lerobot_make_env_builds_working_async_vector_envs():
+    """Two forkserver workers, as `lerobot-eval --eval.batch_size=2` builds them: each registers the gym ids
+    and creates its own renderer."""
+    envs = make_env(LVTGSimEnvConfig(task="wipe", image_size=32), n_envs=2, use_async_envs=True)
     vec = envs["lvtg_sim"][0]
-    obs, _ = vec.reset(seed=[0])
-    assert obs["pixels"]["front"].shape == (1, 32, 32, 3) and obs["agent_pos"].shape == (1, 4)
-    assert vec.call("_max_episode_steps")[0] == SIM_TASK_EPISODE_LENGTH["wipe"]
-    obs, reward, terminated, truncated, info = vec.step(obs["agent_pos"])
-    assert "is_success" in info and obs["pixels"]["tactile_left"].shape == (1, 48, 64, 3)
-    vec.close()
+    try:
+        obs, _ = vec.reset(seed=[0, 1])
+        assert obs["pixels"]["front"].shape == (2, 32, 32, 3) and obs["agent_pos"].shape == (2, 4)
+        assert list(vec.call("_max_episode_steps")) == [SIM_TASK_EPISODE_LENGTH["wipe"]] * 2
+        assert list(vec.call("task_description"))[0] == TASKS["wipe"].description
+        obs, reward, terminated, truncated, info = vec.step(obs["agent_pos"])
+        assert "is_success" in info and obs["pixels"]["tactile_left"].shape == (2, 48, 64, 3)
+        assert not np.array_equal(obs["pixels"]["front"][0], obs["pixels"]["front"][1])  # different seeds
+    finally:
+        vec.close()
 
 
 @pytest.fixture(scope="module")

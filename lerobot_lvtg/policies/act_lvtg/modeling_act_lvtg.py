@@ -249,8 +249,9 @@ def load_tactile_encoder(config: ACTLVTGConfig) -> nn.Module:
         encoder = LVTGEncoder(dict(config.tactile_encoder_config), load_backbone_weights=False)
     elif from_checkpoint:
         raise ValueError(
-            "This act_lvtg checkpoint has `tactile_mode='pretrained'` but no `tactile_encoder_config`, so its "
-            "frozen encoder cannot be rebuilt offline. Re-save the checkpoint with lerobot_lvtg >= 0.1."
+            "This act_lvtg checkpoint has `tactile_mode='pretrained'` but no `tactile_encoder_config` (recorded "
+            "when a policy is first built from `tactile_encoder_path`), so its frozen encoder cannot be rebuilt "
+            "without fetching it; its config.json was edited or written by other code."
         )
     else:
         logger.info("Loading the frozen LVTG encoder from %s", config.tactile_encoder_path)

@@ -58,11 +58,19 @@ def make_tactile_enhance_step(config: ACTLVTGConfig, dataset_meta: Any | None = 
     if representation == "as_stored":
         return None
     required = config.tactile_enhance == "always" or representation == "enhanced"
-    from lerobot_lvtg.datasets.tactile_calibration import load_dataset_calibrations
+    from lerobot_lvtg.datasets.tactile_calibration import (
+        load_dataset_calibrations,
+        load_dataset_representations,
+    )
     from lerobot_lvtg.tactile.processor_tactile import TactileEnhanceStep
 
     root = _calibration_root(config, dataset_meta)
     calibrations = load_dataset_calibrations(root) if root is not None else {}
+    representations = load_dataset_representations(root) if root is not None else {}
+    # Frames that `lvtg-convert-dataset` stored already enhanced must not be enhanced a second time.
+    tactile_keys = [k for k in tactile_keys if representations.get(k.rsplit(".", 1)[-1]) != "enhanced"]
+    if not tactile_keys:
+        return None
     by_key = {
         key: calibrations[camera]
         for key in tactile_keys
@@ -85,7 +93,14 @@ def make_tactile_enhance_step(config: ACTLVTGConfig, dataset_meta: Any | None = 
                 f"trained with (content hash {by_key[key].content_hash()[:12]} != {expected[:12]}): the "
                 "enhanced frames would not match the encoder's."
             )
-    return TactileEnhanceStep.from_calibrations(by_key, rectify=False)
+    # Raw frames (stored before undistortion and ROI) are rectified by the same step.
+    stored = {representations.get(key.rsplit(".", 1)[-1], "rectified") for key in by_key}
+    if len(stored) > 1:
+        raise ValueError(
+            f"Tactile keys {sorted(by_key)} are stored in mixed representations {sorted(stored)} under "
+            f"{root}/meta/lvtg_calibration; convert them to one (lvtg-convert-dataset) before training."
+        )
+    return TactileEnhanceStep.from_calibrations(by_key, rectify=stored == {"raw"})
 
 
 def make_act_lvtg_pre_post_processors(
