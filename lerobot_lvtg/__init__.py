@@ -16,18 +16,15 @@ except ImportError as e:  # pragma: no cover - exercised in a subprocess test
 
 __version__ = "0.1.0"
 
-# Registering modules, one line per capability (keep these imports cheap).
-# tactile: processor steps
-from lerobot_lvtg.tactile import processor_tactile  # noqa: F401, E402
-# cameras: the `lvtg` camera
-from lerobot_lvtg.cameras.lvtg import configuration_lvtg  # noqa: F401, E402
-# robots: robot configs with LVTG fingers
-from lerobot_lvtg.robots.so101_follower_lvtg import config_so101_follower_lvtg  # noqa: F401, E402
-# encoder: the contrastive visuo-tactile encoder config
-from lerobot_lvtg.encoder import configuration_lvtg_encoder  # noqa: F401, E402
-# policies: `act_lvtg`
-from lerobot_lvtg.policies.act_lvtg import configuration_act_lvtg  # noqa: F401, E402
-# sim: the simulated benchmark env, robot and teleoperator configs
-from lerobot_lvtg.sim import configuration_lvtg_sim, config_lvtg_sim_robot, config_lvtg_sim_expert  # noqa: F401, E402, I001
+# Registering modules, one per capability: configuration modules only, so the import stays cheap.
+# isort: off
+from lerobot_lvtg.tactile import processor_tactile  # noqa: E402, F401  (processor step lvtg_tactile_enhance)
+from lerobot_lvtg.cameras.lvtg import configuration_lvtg  # noqa: E402, F401  (camera lvtg)
+from lerobot_lvtg.robots.so101_follower_lvtg import config_so101_follower_lvtg  # noqa: E402, F401
+from lerobot_lvtg.encoder import configuration_lvtg_encoder  # noqa: E402, F401
+from lerobot_lvtg.policies.act_lvtg import configuration_act_lvtg  # noqa: E402, F401  (policy act_lvtg)
+from lerobot_lvtg.sim import configuration_lvtg_sim  # noqa: E402, F401  (env lvtg_sim)
+from lerobot_lvtg.sim import config_lvtg_sim_robot, config_lvtg_sim_expert  # noqa: E402, F401
+# isort: on
 
 __all__ = ["__version__"]
