@@ -54,6 +54,9 @@ class DemoConfig:
         held_out_episodes: Last episodes kept out of pretraining and policy training, for evaluation.
         pretrain_steps: `lvtg-pretrain` optimiser steps.
         pretrain_batch_size: `lvtg-pretrain` batch size (in-batch negatives + 1).
+        pretrain_lr: `lvtg-pretrain` AdamW learning rate. 1e-3, not the paper's 1e-4: the demo's budget is
+            a couple of hundred steps, after which 1e-4 leaves the encoder near chance retrieval.
+        pretrain_cache_visual_features: Compute the frozen f_v once per frame (visual augmentation off).
         policy_steps: `lerobot-train` steps of each policy variant.
         policy_batch_size: `lerobot-train` batch size.
         variants: Which of "vision", "raw", "pretrained" to train.
@@ -69,6 +72,8 @@ class DemoConfig:
     held_out_episodes: int = 2
     pretrain_steps: int = 200
     pretrain_batch_size: int = 32
+    pretrain_lr: float = 1e-3
+    pretrain_cache_visual_features: bool = True
     policy_steps: int = 120
     policy_batch_size: int = 8
     variants: list[str] = field(default_factory=lambda: list(VARIANTS))
@@ -253,7 +258,9 @@ def demo(cfg: DemoConfig) -> dict:
                 f"--output_dir={pre_dir}", f"--steps={cfg.pretrain_steps}",
                 f"--batch_size={cfg.pretrain_batch_size}", "--num_workers=0", "--save_freq=0",
                 "--log_freq=20", f"--seed={cfg.seed}", f"--val_episodes={held_out}",
-                "--wandb.enable=false", "--progress_bar=false",
+                "--wandb.enable=false", "--progress_bar=false", f"--optimizer.lr={cfg.pretrain_lr}",
+                f"--cache_visual_features={str(cfg.pretrain_cache_visual_features).lower()}",
+                f"--augmentation.visual={str(not cfg.pretrain_cache_visual_features).lower()}",
             ],
             logs / "lvtg_pretrain.log",
             env,
