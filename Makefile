@@ -1,6 +1,7 @@
 # One entry point for set-up, tests, the demo and the benchmarks.
 #   make test   create .venv (python3.12), install the package with its extras, run ruff and pytest
-#   make demo   same set-up, then run the two-stage pipeline on the embedded default (lvtg-demo)
+#   make demo   same set-up, then run the main job, lvtg-demo (the two-stage pipeline on the simulated
+#               benchmark at a small budget; --data=synthetic runs it on the synthetic dataset)
 # The first install downloads a few GB (torch from PyPI).
 
 SHELL := /bin/bash

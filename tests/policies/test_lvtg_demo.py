@@ -1,4 +1,4 @@
-"""`lvtg-demo` (the README's main job) on a tiny configuration: stages run, results are consistent."""
+"""`lvtg-demo` (the README's main job) on tiny configurations: stages run, results are consistent."""
 
 import json
 import math
@@ -13,6 +13,7 @@ def test_demo_runs_and_reports(tmp_path, monkeypatch, capsys):
     out = tmp_path / "demo"
     argv = [
         "lvtg-demo",
+        "--data=synthetic",
         f"--output_dir={out}",
         "--num_episodes=3",
         "--episode_length=16",
@@ -40,3 +41,46 @@ def test_demo_runs_and_reports(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(sys, "argv", ["lvtg-demo", f"--output_dir={other}"])
     with pytest.raises(FileExistsError, match="overwrite"):
         lvtg_demo.demo()
+
+
+def test_demo_sim_prints_the_papers_table(tmp_path, monkeypatch, capsys):
+    """`--data=sim` (the default) runs the protocol on a tiny budget; the expert row is lvtg-sim-eval's."""
+    from lerobot_lvtg.scripts import lvtg_sim_eval
+    from lerobot_lvtg.sim.configuration_lvtg_sim import LVTGSimEnvConfig
+
+    out = tmp_path / "demo_sim"
+    argv = [
+        "lvtg-demo",
+        f"--output_dir={out}",
+        "--sim_demos=2",
+        "--sim_train_steps=2",
+        "--sim_eval_episodes=2",
+        "--sim_blind_tune_episodes=1",
+        "--policy_batch_size=4",
+        "--variants=[vision]",
+    ]
+    monkeypatch.setattr(sys, "argv", argv)
+    results = lvtg_demo.demo()
+    printed = capsys.readouterr().out
+    rows = {
+        line.split("|")[2].strip() for line in printed.splitlines() if line.startswith("| fragile_grasp |")
+    }
+    assert rows == {"ACT (vision)", "expert (touch)", "best blind constant"}
+    assert "too small for the policies to learn" in printed and "--preset full" in printed
+    saved = json.loads((out / "demo_results.json").read_text())
+    assert (out / "demo_table.md").read_text().count("| fragile_grasp |") == 3
+    seed_rows = saved["per_seed"]["fragile_grasp"]["0"]["rows"]
+    assert set(seed_rows) == {"none", "expert", "blind"}
+    for row in seed_rows.values():
+        assert 0.0 <= row["completion_rate"] <= 1.0 and row["episodes"] == 2
+    # Independent expectation: lvtg-sim-eval's own result for the expert on the same seeds.
+    monkeypatch.setattr(sys, "argv", ["lvtg-sim-eval"])
+    expert = lvtg_sim_eval.run(
+        lvtg_sim_eval.SimEvalConfig(
+            env=LVTGSimEnvConfig(task="fragile_grasp"), controller="expert", n_episodes=2
+        )
+    )
+    for key in ("completion_rate", "slip_count", "damage_count"):
+        assert seed_rows["expert"][key] == expert[key]
+    assert saved["summary"]["fragile_grasp"]["expert"]["completion_rate"]["mean"] == expert["completion_rate"]
+    assert results["table_markdown"] == saved["table_markdown"]

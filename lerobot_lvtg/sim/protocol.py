@@ -1,0 +1,248 @@
+"""The paper's protocol on the simulated tasks, as a library (issue 7, "The paper's table, measured").
+
+For every task and seed: generate expert demos (`lvtg-sim-generate`), pretrain the visuo-tactile encoder on
+them (`lvtg-pretrain`), train the `act_lvtg` variants with identical data, steps and batch size
+(`lerobot-train --policy.tactile_mode=none|raw|pretrained`), evaluate each on the same evaluation seeds
+(`lvtg-sim-eval`, disjoint from the demo seeds), and evaluate the scripted expert and the best touch-blind
+constant on those seeds too. Every stage is a stock command run as a subprocess, as a user would type it.
+
+Used by `benchmarks/bench_sim_protocol.py` (presets "smoke", "small", "full") and by `lvtg-demo --data=sim`
+(a small budget). API:
+
+- `ProtocolBudget`: demos, steps, episodes, seeds, tasks, variants.
+- `run_task_seed(task, seed, budget, work, log)` -> {"rows": {controller: metrics}, "timings_s": {...}}.
+- `run_protocol(budget, work, log)` -> {task: {seed: run_task_seed(...)}}.
+- `summarize(results, tasks, controllers)` -> (summary dict, markdown table), mean and spread over seeds.
+"""
+
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+TASKS = ("fragile_grasp", "wipe", "pour")
+VARIANTS = ("none", "raw", "pretrained")
+BASELINES = ("expert", "blind")
+CONTROLLER_NAMES = {
+    "none": "ACT (vision)",
+    "raw": "+ tactile",
+    "pretrained": "+ pretraining",
+    "expert": "expert (touch)",
+    "blind": "best blind constant",
+}
+METRICS = ("completion_rate", "duration_s", "slip_count", "damage_count", "efficiency")
+# Small ACT (the paper's is dim 512, 4 encoder layers: far beyond 2 CPU cores).
+POLICY_ARGS = [
+    "--policy.device=cpu", "--policy.push_to_hub=false", "--policy.pretrained_backbone_weights=null",
+    "--policy.dim_model=128", "--policy.n_heads=4", "--policy.dim_feedforward=256", "--policy.n_encoder_layers=2",
+    "--policy.n_decoder_layers=1", "--policy.n_vae_encoder_layers=1", "--policy.latent_dim=16",
+    "--policy.chunk_size=20", "--policy.n_action_steps=10", "--policy.optimizer_lr=1e-4",
+    "--policy.optimizer_lr_backbone=1e-4",
+]  # fmt: skip
+
+
+@dataclass
+class ProtocolBudget:
+    """How much of the protocol to run.
+
+    Args:
+        demos: Expert demonstrations generated per task and seed.
+        pretrain_steps: `lvtg-pretrain` optimiser steps.
+        train_steps: `lerobot-train` steps of each policy variant.
+        eval_episodes: Evaluation episodes of every controller (the same seeds for all).
+        seeds: Protocol seeds (demo seeds, training seeds).
+        tasks: Sim tasks, from `TASKS`.
+        variants: `act_lvtg` tactile modes to train, from `VARIANTS`.
+        batch_size: Policy batch size (the encoder uses max(batch_size, 8)).
+        blind_tune_episodes: Episodes per candidate when tuning the blind constant; None = max(10,
+            eval_episodes).
+        generate_workers: `lvtg-sim-generate` processes.
+    """
+
+    demos: int = 20
+    pretrain_steps: int = 200
+    train_steps: int = 300
+    eval_episodes: int = 20
+    seeds: list[int] = field(default_factory=lambda: [0])
+    tasks: list[str] = field(default_factory=lambda: list(TASKS))
+    variants: list[str] = field(default_factory=lambda: list(VARIANTS))
+    batch_size: int = 8
+    blind_tune_episodes: int | None = None
+    generate_workers: int = 2
+
+    def __post_init__(self):
+        for name, allowed in (("tasks", TASKS), ("variants", VARIANTS)):
+            bad = [v for v in getattr(self, name) if v not in allowed]
+            if bad or not getattr(self, name):
+                raise ValueError(
+                    f"`{name}` must be a non-empty subset of {list(allowed)}; got {getattr(self, name)}."
+                )
+        for name in ("demos", "pretrain_steps", "train_steps", "eval_episodes", "batch_size"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"`{name}` must be >= 1; got {getattr(self, name)}.")
+        if not self.seeds:
+            raise ValueError("`seeds` must not be empty.")
+
+    @property
+    def controllers(self) -> tuple[str, ...]:
+        return (*self.variants, *BASELINES)
+
+
+def run_command(cmd: list[str], log: Path) -> float:
+    """Run one pipeline command, appending its output to `log`; returns its wall time (s)."""
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled"}
+    t0 = time.perf_counter()
+    with open(log, "a") as f:
+        f.write("$ " + " ".join(cmd) + "\n")
+        f.flush()
+        out = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=env)
+    if out.returncode != 0:
+        raise RuntimeError(f"command failed (rc={out.returncode}), see {log}: {' '.join(cmd)}")
+    return time.perf_counter() - t0
+
+
+def _py(module: str) -> list[str]:
+    return [sys.executable, "-m", module]
+
+
+def _read_metrics(path: Path) -> dict:
+    metrics = json.loads(path.read_text())
+    metrics.pop("per_episode", None)
+    return metrics
+
+
+def run_task_seed(
+    task: str,
+    seed: int,
+    budget: ProtocolBudget,
+    work: Path,
+    log: Path,
+    progress: Callable[[str], None] | None = None,
+) -> dict:
+    """Demos -> encoder -> policies -> evaluation (+ expert and blind), for one task and seed.
+
+    Args:
+        task: Sim task name.
+        seed: Protocol seed: demos use seeds from `seed * 100_000`, trainings use `seed`.
+        budget: The budget.
+        work: Folder for the datasets, checkpoints and metric files (`<work>/<task>_s<seed>/`).
+        log: File every command's output is appended to.
+        progress: Called with a line before each stage.
+
+    Returns:
+        {"rows": {controller: lvtg-sim-eval metrics without per-episode results}, "timings_s": {stage: s}}.
+    """
+    say = progress or (lambda _msg: None)
+    root = work / f"{task}_s{seed}"
+    ds = root / "demos"
+    repo = f"local/sim_{task}_s{seed}"
+    timings = {}
+    say(f"[{task} seed {seed}] lvtg-sim-generate: {budget.demos} expert demos")
+    timings["generate"] = run_command(_py("lerobot_lvtg.scripts.lvtg_sim_generate") + [
+        f"--env.task={task}", f"--dataset.repo_id={repo}", f"--dataset.root={ds}",
+        f"--dataset.num_episodes={budget.demos}", f"--seed={seed * 100_000}",
+        f"--num_workers={budget.generate_workers}",
+    ], log)  # fmt: skip
+    encoder = None
+    if "pretrained" in budget.variants:
+        enc_dir = root / "encoder"
+        say(f"[{task} seed {seed}] lvtg-pretrain: {budget.pretrain_steps} encoder steps")
+        timings["pretrain"] = run_command(_py("lerobot_lvtg.scripts.lvtg_pretrain") + [
+            f"--dataset.repo_id={repo}", f"--dataset.root={ds}", f"--output_dir={enc_dir}",
+            f"--steps={budget.pretrain_steps}", f"--batch_size={max(budget.batch_size, 8)}", "--num_workers=0",
+            f"--save_freq={budget.pretrain_steps}", "--encoder.state_dim=4", "--encoder.embed_dim=64",
+            "--wandb.enable=false", "--progress_bar=false", f"--seed={seed}",
+        ], log)  # fmt: skip
+        encoder = enc_dir / "checkpoints" / "last" / "pretrained_model"
+    rows = {}
+    for variant in budget.variants:
+        out = root / f"policy_{variant}"
+        extra = [f"--policy.tactile_encoder_path={encoder}"] if variant == "pretrained" else []
+        say(f"[{task} seed {seed}] lerobot-train act_lvtg tactile_mode={variant}: {budget.train_steps} steps")
+        timings[f"train_{variant}"] = run_command(_py("lerobot.scripts.lerobot_train") + [
+            "--policy.type=act_lvtg", f"--policy.tactile_mode={variant}", *POLICY_ARGS, *extra,
+            f"--dataset.repo_id={repo}", f"--dataset.root={ds}", "--num_workers=0",
+            f"--batch_size={budget.batch_size}", f"--steps={budget.train_steps}",
+            f"--save_freq={budget.train_steps}", f"--log_freq={max(1, budget.train_steps // 10)}",
+            "--wandb.enable=false", f"--seed={seed}", f"--output_dir={out}",
+        ], log)  # fmt: skip
+        metrics_file = root / f"eval_{variant}.json"
+        say(f"[{task} seed {seed}] lvtg-sim-eval {variant}: {budget.eval_episodes} episodes")
+        timings[f"eval_{variant}"] = run_command(_py("lerobot_lvtg.scripts.lvtg_sim_eval") + [
+            f"--policy.path={out / 'checkpoints' / 'last' / 'pretrained_model'}", "--policy.device=cpu",
+            f"--env.task={task}", f"--n_episodes={budget.eval_episodes}", f"--output_path={metrics_file}",
+        ], log)  # fmt: skip
+        rows[variant] = _read_metrics(metrics_file)
+    tune = budget.blind_tune_episodes or max(10, budget.eval_episodes)
+    for controller in BASELINES:
+        metrics_file = root / f"eval_{controller}.json"
+        say(f"[{task} seed {seed}] lvtg-sim-eval {controller}: {budget.eval_episodes} episodes")
+        timings[f"eval_{controller}"] = run_command(_py("lerobot_lvtg.scripts.lvtg_sim_eval") + [
+            f"--controller={controller}", f"--env.task={task}", f"--n_episodes={budget.eval_episodes}",
+            f"--blind_tune_episodes={tune}", f"--output_path={metrics_file}",
+        ], log)  # fmt: skip
+        rows[controller] = _read_metrics(metrics_file)
+    return {"rows": rows, "timings_s": timings}
+
+
+def run_protocol(
+    budget: ProtocolBudget, work: Path, log: Path, progress: Callable[[str], None] | None = None
+) -> dict:
+    """`run_task_seed` for every task and seed of the budget: {task: {seed: result}}."""
+    work.mkdir(parents=True, exist_ok=True)
+    return {
+        t: {s: run_task_seed(t, s, budget, work, log, progress) for s in budget.seeds} for t in budget.tasks
+    }
+
+
+def aggregate(values: list[float]) -> dict:
+    """Mean, spread (population std) and count over seeds, ignoring NaN (no successful episode)."""
+    finite = [v for v in values if not (isinstance(v, float) and math.isnan(v))]
+    if not finite:
+        return {"mean": math.nan, "std": math.nan, "n": 0}
+    return {"mean": float(np.mean(finite)), "std": float(np.std(finite)), "n": len(finite)}
+
+
+def _nanmean(values: list[float]) -> float:
+    finite = [float(v) for v in values if not math.isnan(float(v))]
+    return float(np.mean(finite)) if finite else math.nan
+
+
+def summarize(
+    results: dict, tasks: list[str], controllers: tuple[str, ...] = (*VARIANTS, *BASELINES)
+) -> tuple[dict, str]:
+    """Per task and the average over tasks: {task: {controller: {metric: aggregate}}} and a markdown table.
+
+    The average row averages the tasks within each seed first, then aggregates over seeds.
+    """
+    summary = {}
+    lines = ["| task | controller | completion | duration (s) | slips | damage | efficiency |",
+             "|---|---|---|---|---|---|---|"]  # fmt: skip
+    for task in [*tasks, "average"]:
+        summary[task] = {}
+        for c in controllers:
+            if task == "average":
+                per_seed = [
+                    {m: _nanmean([results[t][s]["rows"][c][m] for t in tasks]) for m in METRICS}
+                    for s in results[tasks[0]]
+                ]
+            else:
+                per_seed = [results[task][s]["rows"][c] for s in results[task]]
+            summary[task][c] = {m: aggregate([float(r[m]) for r in per_seed]) for m in METRICS}
+            cells = []
+            for m in METRICS:
+                a = summary[task][c][m]
+                cells.append(
+                    "-"
+                    if a["n"] == 0
+                    else (f"{a['mean']:.2f} ± {a['std']:.2f}" if a["n"] > 1 else f"{a['mean']:.2f}")
+                )
+            lines.append(f"| {task} | {CONTROLLER_NAMES[c]} | " + " | ".join(cells) + " |")
+    return summary, "\n".join(lines)
