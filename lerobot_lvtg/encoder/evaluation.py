@@ -10,7 +10,6 @@ hard negatives.
 from __future__ import annotations
 
 import copy
-import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +19,7 @@ from torch import Tensor
 
 from lerobot_lvtg.encoder.data import PairDataset, TactileInput
 from lerobot_lvtg.encoder.modeling_lvtg_encoder import LVTGEncoder
+from lerobot_lvtg.tactile.calibration import write_json_atomic
 
 logger = logging.getLogger(__name__)
 
@@ -277,9 +277,7 @@ def evaluate_encoder(
                 "LVTG encoder embeddings (held-out, PCA)",
             )
             results["embedding_map"] = "embedding_map.png"
-        tmp = output_dir / ".eval_encoder.json.tmp"
-        tmp.write_text(json.dumps(results, indent=2))
-        tmp.replace(output_dir / "eval_encoder.json")
+        write_json_atomic(output_dir / "eval_encoder.json", results)
     return results
 
 

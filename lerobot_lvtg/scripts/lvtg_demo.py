@@ -46,6 +46,8 @@ from pathlib import Path
 from lerobot.configs import parser
 from lerobot.utils.utils import init_logging
 
+from lerobot_lvtg.tactile.calibration import write_json_atomic
+
 VARIANTS = {"vision": "ACT (vision-only)", "raw": "+Tactile, no pretraining", "pretrained": "+Pretraining"}
 # Demo variant name -> act_lvtg tactile_mode in the sim protocol.
 SIM_MODES = {"vision": "none", "raw": "raw", "pretrained": "pretrained"}
@@ -395,9 +397,7 @@ def _demo_synthetic(cfg: DemoConfig, out: Path, logs: Path, start: float) -> dic
         results["policies"][variant] = metrics
 
     results["elapsed_s"] = time.monotonic() - start
-    tmp = out / ".demo_results.json.tmp"
-    tmp.write_text(json.dumps(results, indent=2, default=str))
-    tmp.replace(out / "demo_results.json")
+    write_json_atomic(out / "demo_results.json", results, default=str)
     print()
     print(_table(results))
     _progress(f"done; results in {out / 'demo_results.json'}", start)

@@ -13,7 +13,6 @@ lvtg-inspect --dataset.repo_id=user/lvtg_wipe --dataset.root=data/lvtg_wipe \
 ```
 """
 
-import json
 import logging
 import sys
 from dataclasses import asdict, dataclass, field
@@ -28,6 +27,7 @@ from lerobot_lvtg.data_import.inspect import (
     inspect_dataset,
     write_png,
 )
+from lerobot_lvtg.tactile.calibration import write_json_atomic
 
 
 @dataclass
@@ -87,10 +87,7 @@ def inspect_tactile(cfg: InspectConfig):
     print(f"contact sheet (episode {cfg.episode}, frames {frames}) -> {output}")
     if cfg.json_path is not None:
         content = asdict(summary) | {"root": str(summary.root)}
-        cfg.json_path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = cfg.json_path.with_name(f".{cfg.json_path.name}.tmp")
-        tmp.write_text(json.dumps(content, indent=2))
-        tmp.replace(cfg.json_path)
+        write_json_atomic(cfg.json_path, content)
     return summary
 
 

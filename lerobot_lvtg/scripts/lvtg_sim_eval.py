@@ -14,11 +14,8 @@ Examples:
     ```
 """
 
-import json
 import logging
 import math
-import os
-import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -28,6 +25,7 @@ from lerobot.configs.policies import PreTrainedConfig
 from lerobot.utils.utils import init_logging
 
 from lerobot_lvtg.sim.configuration_lvtg_sim import LVTGSimEnvConfig
+from lerobot_lvtg.tactile.calibration import write_json_atomic
 
 CONTROLLERS = ("policy", "expert", "blind")
 
@@ -163,12 +161,8 @@ def run(cfg: SimEvalConfig) -> dict:
     print(format_metrics(name, metrics))
     if cfg.output_path:
         out = Path(cfg.output_path)
-        out.parent.mkdir(parents=True, exist_ok=True)
         payload = {**metrics, "per_episode": [asdict(r) for r in results]}
-        fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.")
-        with os.fdopen(fd, "w") as f:
-            json.dump(payload, f, indent=2, default=float)
-        os.replace(tmp, out)
+        write_json_atomic(out, payload, default=float)
     return metrics
 
 

@@ -134,9 +134,12 @@ def read_png_rgb(path: str | Path) -> np.ndarray:
 _NUMBER_LIST = re.compile(r"\[\s*(-?[0-9.eE+-]+(?:,\s*-?[0-9.eE+-]+)*)\s*\]")
 
 
-def write_json_atomic(path: str | Path, content: dict) -> None:
-    """Write indented JSON atomically, with lists of numbers kept on one line (readable matrices)."""
-    text = json.dumps(content, indent=2)
+def write_json_atomic(path: str | Path, content: dict, default=None) -> None:
+    """Write indented JSON atomically, with lists of numbers kept on one line (readable matrices).
+
+    `default` is `json.dumps`'s converter for values JSON does not know (e.g. `str` for paths).
+    """
+    text = json.dumps(content, indent=2, default=default)
     text = _NUMBER_LIST.sub(lambda m: "[" + ", ".join(v.strip() for v in m.group(1).split(",")) + "]", text)
     _atomic_write_bytes(Path(path), (text + "\n").encode())
 
