@@ -1,11 +1,12 @@
-"""The `lvtg` camera: registration, calibrated output from file/folder sources, timestamps, faults,
-drift check and reference capture. Expected frames are computed directly with TACTILE's rectifier and
-enhancer (or `enhance`, the plain definition) from the source frames."""
+"""The `lvtg` camera: registration, calibrated output from file/folder sources and from frames pushed
+in-process, timestamps, faults, drift check and reference capture. Expected frames are computed directly
+with TACTILE's rectifier and enhancer (or `enhance`, the plain definition) from the source frames."""
 
 import contextlib
 import logging
 import threading
 import time
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -22,7 +23,7 @@ from lvtg_test_sources import (
     write_png_folder,
 )
 
-from lerobot_lvtg.cameras.lvtg import LVTGCamera, LVTGCameraConfig
+from lerobot_lvtg.cameras.lvtg import LVTGCamera, LVTGCameraConfig, open_push_channel
 from lerobot_lvtg.scripts.lvtg_capture_reference import CaptureReferenceConfig, capture_reference
 from lerobot_lvtg.tactile.calibration import CalibrationError, TactileCalibration
 from lerobot_lvtg.tactile.enhance import enhance
@@ -389,3 +390,143 @@ def test_capture_reference_api_and_command(source, tmp_path):
     finally:
         camera.disconnect()
     assert not frame[..., :2].any()
+
+
+# In-process push source ------------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def _push_channel(name: str, **kwargs):
+    channel = open_push_channel(name, **kwargs)
+    try:
+        yield channel
+    finally:
+        channel.close()
+
+
+def _bgr(frame_rgb: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(frame_rgb, cv2.COLOR_RGB2BGR)  # what a device (and so a producer) delivers
+
+
+@pytest.mark.parametrize("output", ["raw", "rectified", "enhanced"])
+def test_push_source_delivers_each_pushed_frame_calibrated_in_order(source, output):
+    calibration = TactileCalibration.load(source["cal_path"])
+    rectify = TactileRectifier(calibration)
+    frames = raw_frames(6, seed=3, press=True)
+    expected = {
+        "raw": frames,
+        "rectified": [rectify(f) for f in frames],
+        "enhanced": [
+            enhance(rectify(f), calibration.reference, calibration.alpha, calibration.gain) for f in frames
+        ],
+    }[output]
+    name = f"test/{output}"
+    config = _config(source, index_or_path=f"push://{name}", output=output, drift_threshold=None)
+    assert config.source_kind == "push" and config.index_or_path == f"push://{name}"
+    camera = make_cameras_from_configs({"tactile_left": config})["tactile_left"]
+    assert type(camera) is LVTGCamera
+    declared = (camera.height, camera.width)
+    with _push_channel(name, width=W, height=H) as channel:
+        stamps = [channel.push(_bgr(frames[0]))]  # pushed before connect: the warm-up's first frame
+        camera.connect()
+        try:
+            received = [camera.async_read(timeout_ms=2000)]
+            for frame in frames[1:]:
+                stamps.append(channel.push(_bgr(frame)))
+                received.append(camera.async_read(timeout_ms=2000))
+                _, captured_t = camera.read_latest_with_timestamp()
+                assert captured_t == stamps[-1]  # the capture time is the push time of that frame
+            with pytest.raises(TimeoutError, match=f"push://{name}"):
+                camera.async_read(timeout_ms=100)  # nothing new pushed: no frame is repeated
+            latest = camera.read_latest()
+        finally:
+            camera.disconnect()
+    assert not camera.is_connected and channel.consumer is None
+    for got, want in zip([*received, latest], [*expected, expected[-1]], strict=True):
+        assert got.shape == (*declared, 3) and got.dtype == np.uint8
+        np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"index_or_path": "push://"}, "a push source is 'push://<name>'"),
+        ({"index_or_path": "push://a b"}, "a push source is 'push://<name>'"),
+        ({"index_or_path": "push://x", "width": None}, "`width` and `height` are required for push://x"),
+    ],
+    ids=["empty", "space", "size"],
+)
+def test_push_source_config_errors(source, kwargs, message):
+    with pytest.raises(ValueError) as e:
+        _config(source, **kwargs)
+    assert message in str(e.value)
+
+
+def test_push_path_as_draccus_parses_it():
+    # draccus parses `index_or_path: push://sim/left` into a Path, which collapses "//".
+    config = LVTGCameraConfig(index_or_path=Path("push://sim/left"), fps=25, width=W, height=H, output="raw")
+    assert config.index_or_path == "push://sim/left" and config.source_kind == "push"
+
+
+def test_push_source_connection_errors_name_the_channel(source):
+    camera = LVTGCamera(_config(source, index_or_path="push://test/nobody", drift_threshold=None))
+    with pytest.raises(
+        ConnectionError, match=r"push://test/nobody\): no producer has opened push://test/nobody"
+    ):
+        camera.connect()
+    _assert_nothing_open(camera)
+    with _push_channel("test/sized", width=64, height=48) as channel:
+        with pytest.raises(RuntimeError, match="already open"):
+            open_push_channel("test/sized")
+        with pytest.raises(
+            ValueError, match=r"push://test/sized: frame is 96x72, the channel was opened for 64x48"
+        ):
+            channel.push(_bgr(raw_frames(1)[0]))
+        sized = LVTGCamera(_config(source, index_or_path="push://test/sized", drift_threshold=None))
+        with pytest.raises(RuntimeError, match="the producer pushes 64x48 frames but the config asks for"):
+            sized.connect(warmup=False)
+        _assert_nothing_open(sized)
+    with _push_channel("test/shared"):
+        first = LVTGCamera(_config(source, index_or_path="push://test/shared", drift_threshold=None))
+        second = LVTGCamera(_config(source, index_or_path="push://test/shared", drift_threshold=None))
+        first.connect(warmup=False)
+        try:
+            with pytest.raises(
+                ConnectionError, match=r"already consumed by LVTGCamera\(push://test/shared\)"
+            ):
+                second.connect(warmup=False)
+        finally:
+            first.disconnect()
+
+
+# LeRobot's read loop ends by raising in its thread (camera_opencv.py L489): expected here.
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
+def test_push_source_without_frames_times_out_into_lerobots_failure_path(source, caplog):
+    camera = LVTGCamera(_config(source, index_or_path="push://test/silent", drift_threshold=None))
+    with _push_channel("test/silent", timeout_s=0.05):
+        with caplog.at_level(logging.WARNING):
+            camera.connect(warmup=False)
+            with pytest.raises(TimeoutError, match=r"camera LVTGCamera\(push://test/silent\) after 100 ms"):
+                camera.async_read(timeout_ms=100)
+            # Each read waits `timeout_s` and fails; LeRobot's loop stops at the 12th failure in a row.
+            _wait_for(lambda: not camera.thread.is_alive(), timeout_s=10)
+        assert "no frame was pushed to push://test/silent within 0.05 s" in caplog.text
+        with pytest.raises(RuntimeError, match="read thread is not running"):
+            camera.async_read()
+        camera.disconnect()
+    _assert_nothing_open(camera)
+
+
+def test_push_source_closed_by_its_producer_stops_the_camera(source):
+    camera = LVTGCamera(_config(source, index_or_path="push://test/closing", drift_threshold=None))
+    channel = open_push_channel("test/closing")
+    camera.connect(warmup=False)
+    channel.push(_bgr(raw_frames(1)[0]))
+    camera.async_read(timeout_ms=2000)
+    channel.close()
+    _wait_for(lambda: not camera.thread.is_alive(), timeout_s=2)  # at once, not after 12 timeouts
+    assert not camera.is_connected
+    with pytest.raises(RuntimeError, match="is closed"):
+        channel.push(_bgr(raw_frames(1)[0]))
+    camera.disconnect()
+    _assert_nothing_open(camera)

@@ -5,5 +5,6 @@ LeRobot's `make_device_from_device_class` finds `LVTGCamera` here, next to `LVTG
 
 from lerobot_lvtg.cameras.lvtg.camera_lvtg import LVTGCamera
 from lerobot_lvtg.cameras.lvtg.configuration_lvtg import LVTGCameraConfig, TactileOutput
+from lerobot_lvtg.cameras.lvtg.push_source import PushChannel, open_push_channel
 
-__all__ = ["LVTGCamera", "LVTGCameraConfig", "TactileOutput"]
+__all__ = ["LVTGCamera", "LVTGCameraConfig", "PushChannel", "TactileOutput", "open_push_channel"]

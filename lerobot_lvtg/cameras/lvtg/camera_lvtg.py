@@ -7,13 +7,15 @@ LeRobot's `OpenCVCamera` (lerobot/cameras/opencv/camera_opencv.py). This subclas
   fused undistort + ROI remap (`TactileRectifier`) and, for `output="enhanced"`, the contact
   enhancement (`TactileEnhancer`). So every consumer gets calibrated frames at the capture rate.
 * `_configure_capture_settings`: video files and frame folders cannot take `cap.set(...)`
-  (LeRobot raises "failed to set capture_width"), so their size comes from the source; the calibration
-  is checked against the capture size here, so a mismatch is refused at connect.
-* `_read_from_hardware`: file/folder sources are paced at `fps` and rewound at the end; a failing device
-  is retried at the frame period instead of in a tight loop; and the capture time of each raw frame is
-  recorded for `read_latest_with_timestamp()`.
-* `connect` / `is_connected`: open frame folders too (`FrameFolderCapture`), wait for a first frame and
-  run the reference drift check.
+  (LeRobot raises "failed to set capture_width"), so their size comes from the source (for pushed
+  frames, from the config); the calibration is checked against the capture size here, so a mismatch is
+  refused at connect.
+* `_read_from_hardware`: file/folder sources are paced at `fps` and rewound at the end; pushed frames
+  (`push://<name>`, `push_source.py`) are taken one by one as the producer pushes them; a failing
+  device is retried at the frame period instead of in a tight loop; and the capture time of each raw
+  frame is recorded for `read_latest_with_timestamp()`.
+* `connect` / `is_connected`: open frame folders and push channels too (`FrameFolderCapture`,
+  `PushCapture`), wait for a first frame and run the reference drift check.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from lerobot.utils.errors import DeviceNotConnectedError
 from numpy.typing import NDArray
 
 from lerobot_lvtg.cameras.lvtg.configuration_lvtg import FRAME_FILE_SUFFIXES, LVTGCameraConfig, TactileOutput
+from lerobot_lvtg.cameras.lvtg.push_source import PushCapture
 from lerobot_lvtg.tactile.calibration import CalibrationError, TactileCalibration
 from lerobot_lvtg.tactile.enhance import TactileEnhancer
 from lerobot_lvtg.tactile.rectify import TactileRectifier
@@ -178,17 +181,21 @@ class LVTGCamera(OpenCVCamera):
 
     @property
     def is_connected(self) -> bool:
-        """Whether the source is open (LeRobot checks `isinstance(..., cv2.VideoCapture)`; folders are not)."""
+        """Whether the source is open (LeRobot checks `isinstance(..., cv2.VideoCapture)`, which folder and
+        push captures are not)."""
         return self.videocapture is not None and self.videocapture.isOpened()
 
-    def _open_source(self) -> cv2.VideoCapture | FrameFolderCapture:
+    def _open_source(self) -> cv2.VideoCapture | FrameFolderCapture | PushCapture:
         if self.source_kind == "folder":
             return FrameFolderCapture(self.index_or_path)
+        if self.source_kind == "push":
+            return PushCapture(self.index_or_path, consumer=str(self))
         return cv2.VideoCapture(self.index_or_path, self.backend)
 
     @check_if_already_connected
     def connect(self, warmup: bool = True) -> None:
-        """Open the device, video file or frame folder, check the calibration, start the read thread.
+        """Open the device, video file, frame folder or push channel, check the calibration, start the read
+        thread.
 
         Args:
             warmup: Read frames for `warmup_s`, wait for a first frame, and run the drift check.
@@ -201,12 +208,15 @@ class LVTGCamera(OpenCVCamera):
         cv2.setNumThreads(1)  # as OpenCVCamera.connect: one OpenCV thread per camera
         self.videocapture = self._open_source()
         if not self.videocapture.isOpened():
+            hint = (
+                self.videocapture.error
+                if isinstance(self.videocapture, PushCapture)
+                else "Run `lerobot-find-cameras opencv` to list devices, or check the video file / frame "
+                "folder path."
+            )
             self.videocapture.release()
             self.videocapture = None
-            raise ConnectionError(
-                f"Failed to open {self}. Run `lerobot-find-cameras opencv` to list devices, or check the "
-                "video file / frame folder path."
-            )
+            raise ConnectionError(f"Failed to open {self}: {hint}")
         try:
             self._configure_capture_settings()
             self._start_read_thread()
@@ -243,6 +253,8 @@ class LVTGCamera(OpenCVCamera):
             # OpenCVCamera works with width/height = the (rotated) capture size; None takes the device's.
             self.width, self.height = self.config.width, self.config.height
             super()._configure_capture_settings()
+        elif self.source_kind == "push":
+            self._configure_push_source()
         else:
             self._configure_file_source()
         # Here width/height are the size of frames after LeRobot's rotation, i.e. what we calibrate.
@@ -278,6 +290,22 @@ class LVTGCamera(OpenCVCamera):
         self.fps = self.config.fps
         self._next_due_t = None
 
+    def _configure_push_source(self) -> None:
+        """Pushed frames: the config's size (required for push sources), checked against the channel's."""
+        self.width, self.height = self.config.width, self.config.height
+        rotated = self.rotation in (cv2.ROTATE_90_CLOCKWISE, cv2.ROTATE_90_COUNTERCLOCKWISE)
+        self.capture_width, self.capture_height = (
+            (self.height, self.width) if rotated else (self.width, self.height)
+        )
+        cap = self.videocapture
+        promised = (int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)))
+        if all(promised) and promised != (self.capture_width, self.capture_height):
+            raise RuntimeError(
+                f"{self}: the producer pushes {promised[0]}x{promised[1]} frames but the config asks for "
+                f"width={self.config.width}, height={self.config.height}."
+            )
+        self.fps = self.config.fps
+
     # Read thread ------------------------------------------------------------------------------
 
     def _wait(self, seconds: float) -> None:
@@ -305,7 +333,33 @@ class LVTGCamera(OpenCVCamera):
                 raise
             self._pending_capture_t = time.perf_counter()
             return frame
+        if self.source_kind == "push":
+            return self._read_from_push_source()
         return self._read_from_file_source()
+
+    def _read_from_push_source(self) -> NDArray[Any]:
+        """The next pushed frame, waiting up to the channel's `timeout_s` (in slices, so that a disconnect
+        stops the thread within LeRobot's 2 s join)."""
+        cap = self.videocapture
+        if not isinstance(cap, PushCapture):
+            raise DeviceNotConnectedError(f"{self} push channel is not attached")
+        deadline = time.perf_counter() + cap.timeout_s
+        while True:
+            stop_event = self.stop_event
+            if stop_event is not None and stop_event.is_set():
+                raise DeviceNotConnectedError(f"{self} is disconnecting")
+            item = cap.take(timeout_s=min(0.05, deadline - time.perf_counter()))
+            if item is not None:
+                frame, self._pending_capture_t = item  # capture time = when the producer pushed it
+                return frame
+            if not cap.isOpened():
+                # DeviceNotConnectedError ends LeRobot's read loop at once (camera_opencv.py L481-482).
+                logger.warning(f"{self}: the producer closed {self.index_or_path}; the read thread stops.")
+                raise DeviceNotConnectedError(f"{self}: the producer closed {self.index_or_path}")
+            if time.perf_counter() >= deadline:
+                raise RuntimeError(
+                    f"{self}: no frame was pushed to {self.index_or_path} within {cap.timeout_s} s"
+                )
 
     def _read_from_file_source(self) -> NDArray[Any]:
         cap = self.videocapture

@@ -1,17 +1,52 @@
 """Configuration of the LVTG tactile finger as a LeRobot camera (type `lvtg`)."""
 
+import re
 from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
+from typing import Any
 
 from lerobot.cameras.configs import CameraConfig, ColorMode
 from lerobot.cameras.opencv.configuration_opencv import OpenCVCameraConfig
 
-__all__ = ["LVTGCameraConfig", "TactileOutput", "VIDEO_FILE_SUFFIXES", "FRAME_FILE_SUFFIXES"]
+__all__ = [
+    "FRAME_FILE_SUFFIXES",
+    "LVTGCameraConfig",
+    "PUSH_SCHEME",
+    "TactileOutput",
+    "VIDEO_FILE_SUFFIXES",
+    "parse_push_path",
+]
 
 # Sources that are not a device: a recorded video file, or a folder of frames played in name order.
 VIDEO_FILE_SUFFIXES = (".mp4", ".avi", ".mkv", ".mov", ".webm", ".m4v")
 FRAME_FILE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+# Frames pushed in-process (`push_source.py`): `index_or_path` "push://<name>". Names are "/"-separated
+# segments of letters, digits, "_", "-", "."; no empty segment, because draccus parses `index_or_path` as a
+# `Path`, which collapses "//" (push://a arrives as Path("push:/a"), still recognised).
+PUSH_SCHEME = "push://"
+PUSH_NAME_PATTERN = re.compile(r"[A-Za-z0-9_.\-]+(/[A-Za-z0-9_.\-]+)*")
+_PUSH_PATH = re.compile(r"push:/*(?P<name>.*)")
+
+
+def parse_push_path(index_or_path: Any) -> str | None:
+    """The channel name of a ``push://<name>`` source (str or the `Path` draccus makes of it), else None.
+
+    Raises:
+        ValueError: The value uses the push scheme but the name is empty or malformed.
+    """
+    if isinstance(index_or_path, int):
+        return None
+    match = _PUSH_PATH.fullmatch(str(index_or_path))
+    if match is None:
+        return None
+    name = match.group("name")
+    if not PUSH_NAME_PATTERN.fullmatch(name):
+        raise ValueError(
+            f"`index_or_path` {str(index_or_path)!r}: a push source is 'push://<name>', the name made of "
+            "'/'-separated segments of letters, digits, '_', '-', '.' (e.g. 'push://sim/tactile_left')"
+        )
+    return name
 
 
 class TactileOutput(StrEnum):
@@ -41,12 +76,20 @@ class LVTGCameraConfig(OpenCVCameraConfig):
     looping at `fps`, so tactile streams can be replayed and tests, demos and CI run without a device.
     For such sources `width`/`height` must match the recorded frames and `fps` sets the playback rate.
 
+    Or ``push://<name>``: frames pushed in-process by a simulator or a custom driver
+    (`lerobot_lvtg.cameras.lvtg.push_source.open_push_channel(name)`, opened before `connect()`). Each
+    pushed frame (uint8 BGR, like a device's) is captured once, in order, and goes through the same
+    colour conversion, size check and calibration as a device frame; the read thread blocks until the next
+    push. `width`/`height` (the pushed size) are required; `fps` is the producer's nominal rate (no pacing).
+
     Example:
         ```python
         LVTGCameraConfig(index_or_path="/dev/video2", fps=90, width=640, height=480,
                          calibration_path="calib/left.json")  # rectified frames of the ROI size
         LVTGCameraConfig(index_or_path="recordings/left_raw/", fps=30, width=640, height=480,
                          calibration_path="calib/left.json", output="enhanced")
+        LVTGCameraConfig(index_or_path="push://sim/tactile_left", fps=25, width=128, height=96,
+                         calibration_path="sim/left.json", warmup_s=0)  # frames from a simulator
         ```
         On the command line: `--robot.cameras="{tactile_left: {type: lvtg, index_or_path: /dev/video2,
         width: 640, height: 480, fps: 90, calibration_path: calib/left.json}}"`.
@@ -98,19 +141,30 @@ class LVTGCameraConfig(OpenCVCameraConfig):
             value = getattr(self, name)
             if value is not None and value <= 0:
                 raise ValueError(f"`{name}` must be > 0, but {value} is provided.")
-        if isinstance(self.index_or_path, str):
+        push_name = parse_push_path(self.index_or_path)
+        if push_name is not None:
+            # Kept as the canonical string: a `Path` would print "push:/<name>".
+            self.index_or_path = f"{PUSH_SCHEME}{push_name}"
+            if self.width is None or self.height is None:
+                raise ValueError(
+                    f"`width` and `height` are required for {self.index_or_path} (the size of pushed frames)."
+                )
+        elif isinstance(self.index_or_path, str):
             # draccus gives `int | Path` fields from YAML/CLI as the declared types, Python callers may
             # pass a str: normalise so that source detection below and in the camera sees one type.
             path = self.index_or_path
             self.index_or_path = int(path) if path.isdigit() else Path(path)
-        if self.source_kind != "device" and self.fps is None:
+        if self.source_kind in ("video", "folder") and self.fps is None:
             raise ValueError(f"`fps` is required to play {self.index_or_path} (the playback rate).")
 
     @property
     def source_kind(self) -> str:
-        """'device' (index or /dev path), 'video' (a recorded file) or 'folder' (a folder of frames)."""
+        """'device' (index or /dev path), 'video' (a recorded file), 'folder' (a folder of frames) or 'push'
+        (frames pushed in-process, `push://<name>`)."""
         if isinstance(self.index_or_path, int):
             return "device"
+        if parse_push_path(self.index_or_path) is not None:
+            return "push"
         path = Path(self.index_or_path)
         if path.is_dir():
             return "folder"
