@@ -5,11 +5,13 @@ A thin CLI over `lerobot_lvtg.sim.protocol`: for every task and seed, generate e
 `act_lvtg` variants with identical data, steps and batch size (`lerobot-train
 --policy.tactile_mode=none|raw|pretrained`), evaluate each on the same evaluation seeds (`lvtg-sim-eval`,
 disjoint from the demo seeds), and write the table (per task and the average; mean and spread over seeds) to
-benchmarks/results/sim_protocol_<preset>.json and .md, next to the expert and the best touch-blind constant.
+benchmarks/results/sim_protocol_<preset>.json and .md, next to the expert and the best touch-blind constant,
+with a second table of each variant's offline action error on held-out demos (and with touch shuffled).
 Whatever it shows is reported as is.
 
     python benchmarks/bench_sim_protocol.py                 # preset "smoke": pipeline check, minutes
     python benchmarks/bench_sim_protocol.py --preset small  # ~ the README's small-budget table
+    python benchmarks/bench_sim_protocol.py --preset cpu    # fragile_grasp at what 2 CPU cores train in ~1 h
     python benchmarks/bench_sim_protocol.py --preset full   # the benchmark: 3 seeds, 200 demos, 50 evals
 """
 
@@ -21,13 +23,24 @@ import tempfile
 import time
 from pathlib import Path
 
-from lerobot_lvtg.sim.protocol import POLICY_ARGS, TASKS, ProtocolBudget, run_protocol, summarize
+from lerobot_lvtg.sim.protocol import (
+    POLICY_ARGS,
+    TASKS,
+    ProtocolBudget,
+    run_protocol,
+    summarize,
+    summarize_offline,
+)
+from lerobot_lvtg.tactile.calibration import write_json_atomic
 
 RESULTS = Path(__file__).parent / "results"
 PRESETS = {
-    # demos per task, encoder steps, policy steps, eval episodes, seeds, tasks
-    "smoke": {"demos": 4, "pretrain_steps": 4, "train_steps": 4, "eval_episodes": 2, "seeds": [0], "tasks": ["fragile_grasp"]},
+    # demos per task, encoder steps, policy steps, eval episodes, seeds, tasks (+ held-out demos, default 10)
+    "smoke": {"demos": 4, "pretrain_steps": 4, "train_steps": 4, "eval_episodes": 2, "seeds": [0], "tasks": ["fragile_grasp"],
+              "heldout_demos": 2},
     "small": {"demos": 20, "pretrain_steps": 200, "train_steps": 300, "eval_episodes": 20, "seeds": [0], "tasks": list(TASKS)},
+    "cpu": {"demos": 40, "pretrain_steps": 600, "train_steps": 2000, "eval_episodes": 20, "seeds": [0],
+            "tasks": ["fragile_grasp"]},
     "full": {"demos": 200, "pretrain_steps": 3000, "train_steps": 20000, "eval_episodes": 50, "seeds": [0, 1, 2],
                  "tasks": list(TASKS)},
 }  # fmt: skip
@@ -38,7 +51,7 @@ def main() -> None:
     ap.add_argument("--preset", choices=sorted(PRESETS), default="smoke")
     ap.add_argument("--tasks", nargs="*", choices=TASKS)
     ap.add_argument("--seeds", nargs="*", type=int)
-    for key in ("demos", "pretrain_steps", "train_steps", "eval_episodes"):
+    for key in ("demos", "heldout_demos", "pretrain_steps", "train_steps", "eval_episodes"):
         ap.add_argument(f"--{key}", type=int, help="override the preset's value")
     ap.add_argument("--batch_size", type=int, default=8)
     ap.add_argument("--work_dir", type=Path, help="keep datasets and checkpoints here (default: a temp dir)")
@@ -49,17 +62,23 @@ def main() -> None:
     if args.seeds:
         p["seeds"] = args.seeds
     overridden = False
-    for key in ("demos", "pretrain_steps", "train_steps", "eval_episodes"):
+    for key in ("demos", "heldout_demos", "pretrain_steps", "train_steps", "eval_episodes"):
         if getattr(args, key) is not None:
             p[key] = getattr(args, key)
             overridden = True
     name = "custom" if overridden else args.preset
     budget = ProtocolBudget(**p, batch_size=args.batch_size)
+    p["heldout_demos"] = budget.heldout_demos
     work = args.work_dir or Path(tempfile.mkdtemp(prefix="lvtg_sim_protocol_"))
     log = work / "protocol.log"
     t0 = time.perf_counter()
     results = run_protocol(budget, work, log)
     summary, md = summarize(results, budget.tasks, budget.controllers)
+    offline_summary, offline_md = summarize_offline(results, budget.tasks, budget.variants)
+    md += (
+        f"\n\nOffline action error on {budget.heldout_demos} held-out expert demos per task (mean |a - a_hat| "
+        "over the predicted chunk, metres):\n\n" + offline_md
+    )
     wall = time.perf_counter() - t0
     header = (f"lvtg_sim protocol, budget {name!r}: {p['demos']} demos/task, encoder {p['pretrain_steps']} "
               f"steps, policies {p['train_steps']} steps (batch {args.batch_size}), {p['eval_episodes']} eval "
@@ -69,15 +88,16 @@ def main() -> None:
     payload = {
         "command": "python benchmarks/bench_sim_protocol.py " + " ".join(sys.argv[1:]),
         "preset": name, "budget": p, "batch_size": args.batch_size, "policy_args": POLICY_ARGS,
-        "summary": summary, "per_seed": {t: {str(s): r for s, r in v.items()} for t, v in results.items()},
+        "summary": summary, "offline_summary": offline_summary, "per_seed": {t: {str(s): r for s, r in v.items()} for t, v in results.items()},
         "wall_s": wall, "table_markdown": md, "header": header,
     }  # fmt: skip
     RESULTS.mkdir(parents=True, exist_ok=True)
-    for fname, text in ((f"sim_protocol_{name}.json", json.dumps(payload, indent=2, default=float)),
-                        (f"sim_protocol_{name}.md", header + "\n\n" + md + "\n")):  # fmt: skip
-        tmp = RESULTS / (fname + ".tmp")
-        tmp.write_text(text)
-        os.replace(tmp, RESULTS / fname)
+    # NaN (no successful episode) is written as null: JSON has no NaN.
+    write_json_atomic(RESULTS / f"sim_protocol_{name}.json", json.loads(json.dumps(payload, default=float),
+                      parse_constant=lambda _c: None))  # fmt: skip
+    tmp = RESULTS / f"sim_protocol_{name}.md.tmp"
+    tmp.write_text(header + "\n\n" + md + "\n")
+    os.replace(tmp, RESULTS / f"sim_protocol_{name}.md")
     print(f"wrote {RESULTS}/sim_protocol_{name}.json (log: {log})")
 
 

@@ -158,7 +158,7 @@ def untrained_like(model: LVTGEncoder, seed: int) -> LVTGEncoder:
     base = LVTGEncoder(copy.deepcopy(model.config), load_backbone_weights=False)
     base.f_v.load_state_dict(model.f_v.state_dict())
     base.f_t.load_state_dict(model.f_v.state_dict())
-    for name in ("visual_mean", "visual_std", "tactile_mean", "tactile_std", "state_mean", "state_std"):
+    for name, _ in model.named_buffers(recurse=False):
         getattr(base, name).copy_(getattr(model, name))
     return base.to(next(model.parameters()).device).eval()
 

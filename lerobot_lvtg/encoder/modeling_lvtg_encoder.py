@@ -12,12 +12,17 @@ Inputs are float images in [0, 1], (B, 3, H, W), tactile ones already in the rep
 owns the input normalisation: image mean/std and state mean/std are buffers saved in `model.safetensors`.
 
 ```
- RGB I ──> [resize] ─> norm ─> f_v (frozen) ─> pool ─> g_v ─> L2 ─> v ─┐
-                                                                        ├─> ClipLoss(v, t, 1/tau)
- T_left ─┐                                                              │
- T_right ┴> [resize] ─> norm ─> f_t (shared) ─> pool ─> fuse ┐          │
+ RGB I ──> [resize] ─> norm ─> f_v (frozen) ─> pool ─> std ─> g_v ─> L2 ─> v ─┐
+                                                                               ├─> ClipLoss(v, t, 1/tau)
+ T_left ─┐                                                                     │
+ T_right ┴> [resize] ─> norm ─> f_t (shared) ─> pool ─> fuse ┐                 │
  q ─────────────────────────────────────> (q - mean) / std ──┴> g_t ─> L2 ─> t
 ```
+
+`std` standardises each pooled f_v feature with fixed statistics of the training frames (buffers, set by
+`lvtg-pretrain`): pooled features of a frozen trunk share a large common component (randomly initialised,
+the offline default, frames of one scene have cosine similarity > 0.997 on the sim data), which a linear g_v
+alone does not get past in thousands of steps. Fixed statistics keep v independent of the batch.
 """
 
 import copy
@@ -226,6 +231,8 @@ class LVTGEncoder(
         self.register_buffer("tactile_std", torch.tensor(IMAGENET_STD).view(3, 1, 1))
         self.register_buffer("state_mean", torch.zeros(config.state_dim))
         self.register_buffer("state_std", torch.ones(config.state_dim))
+        self.register_buffer("visual_feature_mean", torch.zeros(self.visual_dim))
+        self.register_buffer("visual_feature_std", torch.ones(self.visual_dim))
         self.train()
 
     # ----------------------------------------------------------------------------------------- modes
@@ -262,8 +269,11 @@ class LVTGEncoder(
         tactile_std: Tensor | None = None,
         visual_mean: Tensor | None = None,
         visual_std: Tensor | None = None,
+        visual_feature_mean: Tensor | None = None,
+        visual_feature_std: Tensor | None = None,
     ) -> None:
-        """Set the input statistics stored with the weights (state: (D,), images: (3,) per channel)."""
+        """Set the input statistics stored with the weights (state: (D,), images: (3,) per channel, pooled
+        f_v features: (C_v,))."""
         for name, value in (
             ("state_mean", state_mean),
             ("state_std", state_std),
@@ -271,6 +281,8 @@ class LVTGEncoder(
             ("tactile_std", tactile_std),
             ("visual_mean", visual_mean),
             ("visual_std", visual_std),
+            ("visual_feature_mean", visual_feature_mean),
+            ("visual_feature_std", visual_feature_std),
         ):
             if value is None:
                 continue
@@ -355,8 +367,8 @@ class LVTGEncoder(
 
     # -------------------------------------------------------------------------------- embeddings
     def project_visual(self, features: Tensor) -> Tensor:
-        """g_v and L2 normalisation of f_v features (B, C_v) -> v (B, embed_dim)."""
-        return F.normalize(self.g_v(features), dim=-1)
+        """Standardisation, g_v and L2 normalisation of pooled f_v features (B, C_v) -> v (B, embed_dim)."""
+        return F.normalize(self.g_v((features - self.visual_feature_mean) / self.visual_feature_std), dim=-1)
 
     def encode_visual(self, rgb: Tensor) -> Tensor:
         """v = g_v(f_v(I)) / ||.||, (B, embed_dim)."""

@@ -238,6 +238,28 @@ def compute_visual_cache(
     return cache
 
 
+@torch.no_grad()
+def visual_feature_stats(
+    model: LVTGEncoder,
+    dataset,
+    rows: list[int],
+    visual_cache: torch.Tensor | None,
+    num_workers: int,
+    device: torch.device,
+    max_rows: int = 1024,
+) -> dict[str, torch.Tensor]:
+    """Mean/std of the pooled f_v features over the training rows (the cache, or up to `max_rows` evenly
+    spaced rows), for `LVTGEncoder.set_normalization`. Near-constant features (std below 1 % of the median
+    std: dead units) are only centred, so noise is not blown up."""
+    if visual_cache is None:
+        rows = rows[:: max(1, len(rows) // max_rows)][:max_rows]
+        visual_cache = compute_visual_cache(model, dataset, rows, 64, num_workers, device)
+    feats = visual_cache[rows].double()
+    mean, std = feats.mean(dim=0), feats.std(dim=0)
+    std = torch.where(std < 1e-2 * std.median(), torch.ones_like(std), std)
+    return {"visual_feature_mean": mean.float(), "visual_feature_std": std.float()}
+
+
 def prepare_batch(
     batch: dict,
     device: torch.device,
@@ -391,6 +413,10 @@ def pretrain(cfg: LVTGPretrainConfig, stop_after_step: int | None = None) -> Pre
         t0 = time.perf_counter()
         visual_cache = compute_visual_cache(model, dataset, train_rows, 64, cfg.num_workers, device)
         logger.info(f"Cached f_v features of {len(train_rows)} frames in {time.perf_counter() - t0:.1f}s.")
+    if not cfg.resume:  # a resumed model keeps the statistics it was trained with
+        model.set_normalization(
+            **visual_feature_stats(model, dataset, train_rows, visual_cache, cfg.num_workers, device)
+        )
 
     optimizer = torch.optim.AdamW(
         _param_groups(model, cfg.optimizer.weight_decay),

@@ -6,6 +6,11 @@ them (`lvtg-pretrain`), train the `act_lvtg` variants with identical data, steps
 (`lvtg-sim-eval`, disjoint from the demo seeds), and evaluate the scripted expert and the best touch-blind
 constant on those seeds too. Every stage is a stock command run as a subprocess, as a user would type it.
 
+Closed-loop success needs a policy that finishes the task, which small budgets do not reach; so each variant
+is also scored offline on held-out expert demos (generated with the training ones, never trained on): its
+action error per dimension, and the same with the tactile tokens shuffled across the batch. A gripper error
+that rises when touch is shuffled is a policy that reads touch.
+
 Used by `benchmarks/bench_sim_protocol.py` (presets "smoke", "small", "full") and by `lvtg-demo --data=sim`
 (a small budget). API:
 
@@ -13,6 +18,7 @@ Used by `benchmarks/bench_sim_protocol.py` (presets "smoke", "small", "full") an
 - `run_task_seed(task, seed, budget, work, log)` -> {"rows": {controller: metrics}, "timings_s": {...}}.
 - `run_protocol(budget, work, log)` -> {task: {seed: run_task_seed(...)}}.
 - `summarize(results, tasks, controllers)` -> (summary dict, markdown table), mean and spread over seeds.
+- `summarize_offline(results, tasks, variants)` -> (summary dict, markdown table) of the held-out errors.
 """
 
 import json
@@ -60,7 +66,10 @@ class ProtocolBudget:
         seeds: Protocol seeds (demo seeds, training seeds).
         tasks: Sim tasks, from `TASKS`.
         variants: `act_lvtg` tactile modes to train, from `VARIANTS`.
-        batch_size: Policy batch size (the encoder uses max(batch_size, 8)).
+        batch_size: Policy batch size.
+        heldout_demos: Extra expert demos per task and seed, never trained on, for the offline action error.
+        pretrain_batch_size: Encoder batch size (in-batch negatives + 1).
+        pretrain_lr: Encoder learning rate (AdamW, linear warm-up over min(100, steps / 10) steps).
         blind_tune_episodes: Episodes per candidate when tuning the blind constant; None = max(10,
             eval_episodes).
         generate_workers: `lvtg-sim-generate` processes.
@@ -74,6 +83,9 @@ class ProtocolBudget:
     tasks: list[str] = field(default_factory=lambda: list(TASKS))
     variants: list[str] = field(default_factory=lambda: list(VARIANTS))
     batch_size: int = 8
+    heldout_demos: int = 10
+    pretrain_batch_size: int = 32
+    pretrain_lr: float = 1e-3
     blind_tune_episodes: int | None = None
     generate_workers: int = 2
 
@@ -84,11 +96,21 @@ class ProtocolBudget:
                 raise ValueError(
                     f"`{name}` must be a non-empty subset of {list(allowed)}; got {getattr(self, name)}."
                 )
-        for name in ("demos", "pretrain_steps", "train_steps", "eval_episodes", "batch_size"):
+        names = (
+            "demos",
+            "pretrain_steps",
+            "train_steps",
+            "eval_episodes",
+            "batch_size",
+            "pretrain_batch_size",
+        )
+        for name in names:
             if getattr(self, name) < 1:
                 raise ValueError(f"`{name}` must be >= 1; got {getattr(self, name)}.")
         if not self.seeds:
             raise ValueError("`seeds` must not be empty.")
+        if self.heldout_demos < 1:
+            raise ValueError(f"`heldout_demos` must be >= 1; got {self.heldout_demos}.")
 
     @property
     def controllers(self) -> tuple[str, ...]:
@@ -137,46 +159,63 @@ def run_task_seed(
         progress: Called with a line before each stage.
 
     Returns:
-        {"rows": {controller: lvtg-sim-eval metrics without per-episode results}, "timings_s": {stage: s}}.
+        {"rows": {controller: lvtg-sim-eval metrics without per-episode results}, "offline": {variant:
+        `evaluate_policy_offline` on the held-out demos}, "timings_s": {stage: s}}.
     """
+    from lerobot_lvtg.policies.act_lvtg.evaluation import evaluate_policy_offline
     say = progress or (lambda _msg: None)
     root = work / f"{task}_s{seed}"
     ds = root / "demos"
     repo = f"local/sim_{task}_s{seed}"
     timings = {}
-    say(f"[{task} seed {seed}] lvtg-sim-generate: {budget.demos} expert demos")
+    say(
+        f"[{task} seed {seed}] lvtg-sim-generate: {budget.demos} + {budget.heldout_demos} held-out expert demos"
+    )
     timings["generate"] = run_command(_py("lerobot_lvtg.scripts.lvtg_sim_generate") + [
         f"--env.task={task}", f"--dataset.repo_id={repo}", f"--dataset.root={ds}",
-        f"--dataset.num_episodes={budget.demos}", f"--seed={seed * 100_000}",
+        f"--dataset.num_episodes={budget.demos + budget.heldout_demos}", f"--seed={seed * 100_000}",
         f"--num_workers={budget.generate_workers}",
     ], log)  # fmt: skip
+    train_episodes = "--dataset.episodes=[" + ",".join(str(e) for e in range(budget.demos)) + "]"
+    heldout = list(range(budget.demos, budget.demos + budget.heldout_demos))
     encoder = None
     if "pretrained" in budget.variants:
         enc_dir = root / "encoder"
         say(f"[{task} seed {seed}] lvtg-pretrain: {budget.pretrain_steps} encoder steps")
         timings["pretrain"] = run_command(_py("lerobot_lvtg.scripts.lvtg_pretrain") + [
-            f"--dataset.repo_id={repo}", f"--dataset.root={ds}", f"--output_dir={enc_dir}",
-            f"--steps={budget.pretrain_steps}", f"--batch_size={max(budget.batch_size, 8)}", "--num_workers=0",
+            f"--dataset.repo_id={repo}", f"--dataset.root={ds}", train_episodes, f"--output_dir={enc_dir}",
+            f"--steps={budget.pretrain_steps}", f"--batch_size={budget.pretrain_batch_size}", "--num_workers=0",
             f"--save_freq={budget.pretrain_steps}", "--encoder.state_dim=4", "--encoder.embed_dim=64",
+            f"--optimizer.lr={budget.pretrain_lr}", "--scheduler.type=constant_with_warmup",
+            f"--scheduler.num_warmup_steps={min(100, max(1, budget.pretrain_steps // 10))}",
+            # f_v is frozen: computing its features once per frame is exact without RGB augmentation.
+            "--cache_visual_features=true", "--augmentation.visual=false",
             "--wandb.enable=false", "--progress_bar=false", f"--seed={seed}",
         ], log)  # fmt: skip
         encoder = enc_dir / "checkpoints" / "last" / "pretrained_model"
-    rows = {}
+    rows, offline = {}, {}
     for variant in budget.variants:
         out = root / f"policy_{variant}"
         extra = [f"--policy.tactile_encoder_path={encoder}"] if variant == "pretrained" else []
         say(f"[{task} seed {seed}] lerobot-train act_lvtg tactile_mode={variant}: {budget.train_steps} steps")
         timings[f"train_{variant}"] = run_command(_py("lerobot.scripts.lerobot_train") + [
             "--policy.type=act_lvtg", f"--policy.tactile_mode={variant}", *POLICY_ARGS, *extra,
-            f"--dataset.repo_id={repo}", f"--dataset.root={ds}", "--num_workers=0",
+            f"--dataset.repo_id={repo}", f"--dataset.root={ds}", train_episodes, "--num_workers=0",
             f"--batch_size={budget.batch_size}", f"--steps={budget.train_steps}",
             f"--save_freq={budget.train_steps}", f"--log_freq={max(1, budget.train_steps // 10)}",
             "--wandb.enable=false", f"--seed={seed}", f"--output_dir={out}",
         ], log)  # fmt: skip
+        checkpoint = out / "checkpoints" / "last" / "pretrained_model"
+        say(
+            f"[{task} seed {seed}] offline action error of {variant} on {budget.heldout_demos} held-out demos"
+        )
+        t0 = time.perf_counter()
+        offline[variant] = evaluate_policy_offline(checkpoint, repo, ds, heldout)
+        timings[f"offline_{variant}"] = time.perf_counter() - t0
         metrics_file = root / f"eval_{variant}.json"
         say(f"[{task} seed {seed}] lvtg-sim-eval {variant}: {budget.eval_episodes} episodes")
         timings[f"eval_{variant}"] = run_command(_py("lerobot_lvtg.scripts.lvtg_sim_eval") + [
-            f"--policy.path={out / 'checkpoints' / 'last' / 'pretrained_model'}", "--policy.device=cpu",
+            f"--policy.path={checkpoint}", "--policy.device=cpu",
             f"--env.task={task}", f"--n_episodes={budget.eval_episodes}", f"--output_path={metrics_file}",
         ], log)  # fmt: skip
         rows[variant] = _read_metrics(metrics_file)
@@ -189,7 +228,7 @@ def run_task_seed(
             f"--blind_tune_episodes={tune}", f"--output_path={metrics_file}",
         ], log)  # fmt: skip
         rows[controller] = _read_metrics(metrics_file)
-    return {"rows": rows, "timings_s": timings}
+    return {"rows": rows, "offline": offline, "timings_s": timings}
 
 
 def run_protocol(
@@ -245,4 +284,40 @@ def summarize(
                     else (f"{a['mean']:.2f} ± {a['std']:.2f}" if a["n"] > 1 else f"{a['mean']:.2f}")
                 )
             lines.append(f"| {task} | {CONTROLLER_NAMES[c]} | " + " | ".join(cells) + " |")
+    return summary, "\n".join(lines)
+
+
+def summarize_offline(results: dict, tasks: list[str], variants: list[str]) -> tuple[dict, str]:
+    """Held-out action errors per task and variant, mean and spread over seeds, and a markdown table.
+
+    Columns: mean absolute error of the arm targets (x, y, z: m) and of the gripper target (m), and the
+    gripper error with the tactile tokens shuffled across the batch (vision-only has no touch to shuffle).
+    """
+    summary = {}
+    lines = [
+        "| task | controller | arm MAE | gripper MAE | gripper MAE, touch shuffled |",
+        "|---|---|---|---|---|",
+    ]
+    for task in tasks:
+        summary[task] = {}
+        for v in variants:
+            per_seed = [results[task][s]["offline"][v] for s in results[task]]
+            cols = {
+                "arm_mae": [float(np.mean(r["action_mae_per_dim"][:-1])) for r in per_seed],
+                "gripper_mae": [r["action_mae_per_dim"][-1] for r in per_seed],
+                "gripper_mae_touch_shuffled": [
+                    math.nan if r["action_mae_per_dim_touch_shuffled"] is None
+                    else r["action_mae_per_dim_touch_shuffled"][-1]
+                    for r in per_seed
+                ],
+            }  # fmt: skip
+            summary[task][v] = {k: aggregate(vals) for k, vals in cols.items()}
+            cells = []
+            for k in cols:
+                a = summary[task][v][k]
+                if a["n"] == 0:
+                    cells.append("-")
+                else:
+                    cells.append(f"{a['mean']:.5f} ± {a['std']:.5f}" if a["n"] > 1 else f"{a['mean']:.5f}")
+            lines.append(f"| {task} | {CONTROLLER_NAMES[v]} | " + " | ".join(cells) + " |")
     return summary, "\n".join(lines)

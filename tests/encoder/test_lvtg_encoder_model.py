@@ -183,3 +183,39 @@ def test_push_to_hub_uploads_weights_config_and_card(tmp_path, monkeypatch):
     (tmp_path / "model.safetensors").write_bytes(uploaded["files"]["model.safetensors"])
     state = load_file(str(tmp_path / "model.safetensors"))
     assert torch.equal(state["g_v.weight"], model.g_v.weight)
+
+
+def test_visual_feature_standardisation_is_stored_and_applied(tmp_path):
+    """Pooled f_v features are standardised with the training rows' statistics before g_v (and the
+    statistics travel with the weights); near-constant features are only centred."""
+    from lerobot_lvtg.encoder.training import visual_feature_stats
+
+    torch.manual_seed(0)
+    model = LVTGEncoder(LVTGEncoderConfig(embed_dim=16), load_backbone_weights=False).eval()
+    gen = torch.Generator().manual_seed(1)
+    # A large shared component + small per-row differences, like a frozen random trunk's pooled features.
+    cache = 5.0 + 0.05 * torch.randn(10, model.visual_dim, generator=gen)
+    cache[:, 0] = 2.0  # a dead unit
+    rows = [1, 3, 4, 8]
+    stats = visual_feature_stats(model, None, rows, cache, num_workers=0, device=torch.device("cpu"))
+    expected_mean = cache[rows].double().mean(0)
+    assert torch.allclose(stats["visual_feature_mean"].double(), expected_mean, atol=1e-6)
+    assert stats["visual_feature_std"][0] == 1.0
+    assert torch.allclose(
+        stats["visual_feature_std"][1:].double(), cache[rows, 1:].double().std(0), atol=1e-6
+    )
+    model.set_normalization(**stats)
+    feats = cache[rows]
+    by_hand = torch.nn.functional.normalize(
+        model.g_v((feats - stats["visual_feature_mean"]) / stats["visual_feature_std"]), dim=-1
+    )
+    assert torch.allclose(model.project_visual(feats), by_hand, atol=1e-6)
+    # After standardisation the rows are far from collinear, unlike the raw features.
+    raw = torch.nn.functional.normalize(feats, dim=-1)
+    assert (raw @ raw.T).min() > 0.99
+    v = model.project_visual(feats)
+    assert (v @ v.T).fill_diagonal_(0).max() < 0.9
+    model.save_pretrained(tmp_path / "enc")
+    loaded = LVTGEncoder.from_pretrained(tmp_path / "enc")
+    assert torch.equal(loaded.visual_feature_mean, model.visual_feature_mean)
+    assert torch.equal(loaded.project_visual(feats), model.project_visual(feats))

@@ -188,3 +188,47 @@ def test_fresh_process_loads_through_lerobot_factory(trained):
     item = trained["dataset"][50]
     obs = {k: v for k, v in item.items() if k.startswith("observation.")}
     torch.testing.assert_close(policy.select_action(pre(obs)), normalised)
+
+
+def test_offline_evaluation_matches_a_frame_by_frame_computation(trained):
+    """`evaluate_policy_offline` (shuffled batches, padding masked, actions un-normalised) equals the error
+    computed here one frame at a time with LeRobot's factory and processors."""
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+    from lerobot.utils.constants import ACTION
+
+    from lerobot_lvtg.policies.act_lvtg.evaluation import evaluate_policy_offline
+
+    ckpt = trained["out"] / "checkpoints" / "last" / "pretrained_model"
+    cfg = PreTrainedConfig.from_pretrained(ckpt)
+    cfg.pretrained_path = ckpt
+    fps = trained["dataset"].meta.fps
+    dataset = LeRobotDataset(
+        "local/lvtg_synthetic",
+        root=trained["root"],
+        episodes=[1],
+        delta_timestamps={ACTION: [i / fps for i in range(cfg.chunk_size)]},
+    )
+    n = len(dataset)
+    result = evaluate_policy_offline(ckpt, "local/lvtg_synthetic", trained["root"], [1], batch_size=n)
+    assert result["frames"] == n
+
+    policy = make_policy(cfg, ds_meta=dataset.meta).eval()
+    pre, post = make_pre_post_processors(cfg, pretrained_path=str(ckpt))
+    total, count = torch.zeros(dataset.meta.features[ACTION]["shape"][0], dtype=torch.float64), 0
+    with torch.no_grad():
+        for i in range(n):
+            item = dataset[i]
+            batch = {k: v.unsqueeze(0) for k, v in item.items() if isinstance(v, torch.Tensor)}
+            chunk = policy.predict_action_chunk(pre(dict(batch)))[0]
+            actions = post(chunk)
+            valid = ~item["action_is_pad"]
+            total += (actions - item[ACTION]).abs()[valid].sum(dim=0).double()
+            count += int(valid.sum())
+    expected = (total / count).tolist()
+    assert result["action_mae_per_dim"] == pytest.approx(expected, rel=1e-4, abs=1e-6)
+    assert result["action_mae"] == pytest.approx(sum(expected) / len(expected), rel=1e-4)
+    # raw mode has touch to shuffle; the shuffled error is a different number for this policy.
+    assert result["action_mae_touch_shuffled"] is not None
+    assert len(result["action_mae_per_dim_touch_shuffled"]) == len(expected)

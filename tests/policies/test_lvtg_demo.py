@@ -58,6 +58,7 @@ def test_demo_sim_prints_the_papers_table(tmp_path, monkeypatch, capsys):
         "--sim_blind_tune_episodes=1",
         "--policy_batch_size=4",
         "--variants=[vision]",
+        "--sim_heldout_demos=1",
     ]
     monkeypatch.setattr(sys, "argv", argv)
     results = lvtg_demo.demo()
@@ -67,8 +68,12 @@ def test_demo_sim_prints_the_papers_table(tmp_path, monkeypatch, capsys):
     }
     assert rows == {"ACT (vision)", "expert (touch)", "best blind constant"}
     assert "too small for the policies to learn" in printed and "--preset full" in printed
+    offline_rows = [
+        line for line in printed.splitlines() if line.startswith("| fragile_grasp | ACT (vision) |")
+    ]
+    assert len(offline_rows) == 2  # the closed-loop row and the held-out action-error row
     saved = json.loads((out / "demo_results.json").read_text())
-    assert (out / "demo_table.md").read_text().count("| fragile_grasp |") == 3
+    assert (out / "demo_table.md").read_text().count("| fragile_grasp |") == 4  # 3 closed-loop + 1 offline
     seed_rows = saved["per_seed"]["fragile_grasp"]["0"]["rows"]
     assert set(seed_rows) == {"none", "expert", "blind"}
     for row in seed_rows.values():
@@ -84,3 +89,10 @@ def test_demo_sim_prints_the_papers_table(tmp_path, monkeypatch, capsys):
         assert seed_rows["expert"][key] == expert[key]
     assert saved["summary"]["fragile_grasp"]["expert"]["completion_rate"]["mean"] == expert["completion_rate"]
     assert results["table_markdown"] == saved["table_markdown"]
+    offline = saved["per_seed"]["fragile_grasp"]["0"]["offline"]["none"]
+    assert offline["action_names"] == ["hand_x", "hand_y", "hand_z", "gripper"]
+    assert offline["action_mae_touch_shuffled"] is None  # vision-only: no touch to shuffle
+    assert (
+        saved["offline_summary"]["fragile_grasp"]["none"]["gripper_mae"]["mean"]
+        == offline["action_mae_per_dim"][-1]
+    )
