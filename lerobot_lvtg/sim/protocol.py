@@ -163,6 +163,7 @@ def run_task_seed(
         `evaluate_policy_offline` on the held-out demos}, "timings_s": {stage: s}}.
     """
     from lerobot_lvtg.policies.act_lvtg.evaluation import evaluate_policy_offline
+
     say = progress or (lambda _msg: None)
     root = work / f"{task}_s{seed}"
     ds = root / "demos"
