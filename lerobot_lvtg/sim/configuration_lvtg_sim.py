@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import partial
+from pathlib import Path
 
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
@@ -23,6 +24,8 @@ SIM_TASK_EPISODE_LENGTH = {"fragile_grasp": 175, "wipe": 150, "pour": 175}
 SIM_FPS = 25
 TACTILE_RAW_SIZE = (128, 96)  # (w, h) of a simulated finger's raw camera frame
 TACTILE_ROI_SIZE = (64, 48)  # (w, h) of the rectified gel patch
+# The sim fingers' shipped calibration files (`<finger>.json`, written by `python -m lerobot_lvtg.sim.fingers`).
+SIM_CALIBRATION_DIR = Path(__file__).parent / "assets" / "calibration"
 STATE_NAMES = ["hand_x", "hand_y", "hand_z", "gripper"]
 OBS_TYPES = ("pixels_agent_pos", "agent_pos")
 TACTILE_OUTPUTS = ("rectified", "raw")

@@ -24,16 +24,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
-from pathlib import Path
 
 import cv2
 import numpy as np
 
-from lerobot_lvtg.sim.configuration_lvtg_sim import TACTILE_RAW_SIZE, TACTILE_ROI_SIZE
+from lerobot_lvtg.sim.configuration_lvtg_sim import SIM_CALIBRATION_DIR, TACTILE_RAW_SIZE, TACTILE_ROI_SIZE
 from lerobot_lvtg.tactile.calibration import TactileCalibration
 from lerobot_lvtg.tactile.rectify import TactileRectifier, raw_to_undistorted, roi_transform
 
-CALIBRATION_DIR = Path(__file__).parent / "assets" / "calibration"
+CALIBRATION_DIR = SIM_CALIBRATION_DIR
 FINGERS = ("left", "right")
 
 # Image formation constants.

@@ -59,9 +59,7 @@ class LVTGSimExpert(Teleoperator):
         if not self._connected:
             raise RuntimeError(f"{self} is not connected")
         robot = connected_sim(self.config.id)
-        if robot.episode_done:
-            # The robot starts the next episode on the next action; plan for that one.
-            robot.send_action_reset()
+        # The robot starts the next episode as soon as one ends, so `robot.episode` is the one to plan for.
         if robot.episode != self._episode:
             task = robot.env.sim_task
             rng = np.random.default_rng([self.config.seed, robot.episode])

@@ -2,15 +2,29 @@
 
 from __future__ import annotations
 
+import json
+import logging
 import threading
 
+import cv2
 import numpy as np
+from lerobot.cameras.camera import Camera
+from lerobot.cameras.utils import make_cameras_from_configs
 from lerobot.robots.robot import Robot
 
+from lerobot_lvtg.cameras.lvtg.configuration_lvtg import parse_push_path
+from lerobot_lvtg.cameras.lvtg.push_source import PushChannel, open_push_channels
 from lerobot_lvtg.sim.config_lvtg_sim_robot import LVTGSimRobotConfig
-from lerobot_lvtg.sim.configuration_lvtg_sim import STATE_NAMES
+from lerobot_lvtg.sim.configuration_lvtg_sim import STATE_NAMES, TACTILE_RAW_SIZE
+
+logger = logging.getLogger(__name__)
 
 ACTION_KEYS = [f"{name}.pos" for name in STATE_NAMES]
+# How long a camera's read thread waits for the sim's next frame before that read fails: longer than any
+# pause of `lerobot-record` between steps (saving an episode, the reset phase).
+PUSH_TIMEOUT_S = 60.0
+# How long `get_observation` waits for a camera to process the frame just pushed (well under 1 ms of work).
+READ_TIMEOUT_MS = 5000
 
 # One sim per robot id in this process: the robot creates it, the teleoperator with the same id reads it.
 _SIMS: dict[str, LVTGSimRobot] = {}
@@ -35,7 +49,13 @@ def connected_sim(device_id: str | None) -> LVTGSimRobot:
 
 
 class LVTGSimRobot(Robot):
-    """A `Robot` whose hardware is an `LVTGSimEnv` (see `LVTGSimRobotConfig`)."""
+    """A `Robot` whose hardware is an `LVTGSimEnv` (see `LVTGSimRobotConfig`).
+
+    The tactile fingers are `LVTGCamera`s fed through push channels: after every reset / step the robot
+    pushes each finger's raw frame (BGR, as a device delivers it) and `get_observation()` waits for the
+    camera to return that frame processed, so observation t always carries frame t (one frame in flight per
+    camera, checked by its capture time). The front / wrist RGB frames come from the sim directly.
+    """
 
     config_class = LVTGSimRobotConfig
     name = "lvtg_sim"
@@ -49,20 +69,20 @@ class LVTGSimRobot(Robot):
         self.last_info: dict = {}
         self.episode_infos: list[dict] = []
         self._obs = None
-        # The sim renders its cameras itself; `lerobot-record` only counts them (lerobot_record.py L447,
-        # image-writer threads per camera). Name -> frame shape (h, w, 3).
-        self.cameras: dict[str, tuple[int, int, int]] = self._camera_shapes
+        # Real camera objects (`lerobot-record` counts them for its image writers, lerobot_record.py L447).
+        self.cameras: dict[str, Camera] = make_cameras_from_configs(config.cameras)
+        self._channels: dict[str, PushChannel] = {}
+        self._pending: dict[str, float] = {}  # camera -> push time of the frame not read back yet
+        self._tactile: dict[str, np.ndarray] = {}  # camera -> its latest processed frame
 
     @property
     def _camera_shapes(self) -> dict[str, tuple[int, int, int]]:
-        from lerobot_lvtg.sim.configuration_lvtg_sim import TACTILE_RAW_SIZE, TACTILE_ROI_SIZE
-
         s = self.config.image_size
-        tw, th = TACTILE_ROI_SIZE if self.config.tactile == "rectified" else TACTILE_RAW_SIZE
         cams = {"front": (s, s, 3)}
         if self.config.wrist:
             cams["wrist"] = (s, s, 3)
-        cams.update(tactile_left=(th, tw, 3), tactile_right=(th, tw, 3))
+        # The cameras report the size of the frames they return (the calibration's ROI unless output=raw).
+        cams.update({name: (cam.height, cam.width, 3) for name, cam in self.cameras.items()})
         return cams
 
     @property
@@ -88,6 +108,11 @@ class LVTGSimRobot(Robot):
         """Nothing to configure."""
 
     def connect(self, calibrate: bool = True) -> None:
+        """Build the sim, open the fingers' push channels, push the first frames, connect the cameras.
+
+        The cameras connect with `warmup=False`: the sim makes a frame only when it steps, so there is no
+        stream to warm up on or to measure drift from.
+        """
         from lerobot_lvtg.sim.env import LVTGSimEnv
 
         key = sim_key(self.config.id)
@@ -96,31 +121,79 @@ class LVTGSimRobot(Robot):
                 raise RuntimeError(f"an lvtg_sim robot with id {key!r} is already connected in this process")
             _SIMS[key] = self
         try:
+            w, h = TACTILE_RAW_SIZE
+            names = [parse_push_path(cam.config.index_or_path) for cam in self.cameras.values()]
+            channels = open_push_channels(names, width=w, height=h, timeout_s=PUSH_TIMEOUT_S)
+            self._channels = dict(zip(self.cameras, channels, strict=True))
+            # RAW tactile frames: the cameras rectify / enhance them.
             self.env = LVTGSimEnv(
-                task=self.config.task, image_size=self.config.image_size, tactile=self.config.tactile,
-                wrist=self.config.wrist,
+                task=self.config.task, image_size=self.config.image_size, tactile="raw",
+                wrist=self.config.wrist, episode_length=self.config.episode_length,
             )  # fmt: skip
             self._reset()
-        except Exception:
-            with _LOCK:
-                _SIMS.pop(key, None)
-            self.env = None
+            for cam in self.cameras.values():
+                cam.connect(warmup=False)
+        except BaseException:
+            self._release()
             raise
 
+    def _release(self) -> None:
+        for cam in self.cameras.values():
+            if cam.is_connected or getattr(cam, "thread", None) is not None:
+                try:
+                    cam.disconnect()
+                except Exception:
+                    logger.exception(f"{self}: failed to disconnect {cam}")
+        for channel in self._channels.values():
+            channel.close()
+        self._channels, self._pending, self._tactile = {}, {}, {}
+        if self.env is not None:
+            self.env.close()
+            self.env = None
+        with _LOCK:
+            if _SIMS.get(sim_key(self.config.id)) is self:
+                _SIMS.pop(sim_key(self.config.id))
+
+    def _set_obs(self, obs: dict) -> None:
+        """Keep the sim's state and RGB frames; push the raw tactile frames to the cameras."""
+        self._obs = obs
+        for name, channel in self._channels.items():
+            if name in self._pending:  # one frame in flight per camera: collect the previous one first
+                self._collect(name)
+            raw_rgb = obs["pixels"][name]
+            self._pending[name] = channel.push(cv2.cvtColor(raw_rgb, cv2.COLOR_RGB2BGR))
+
+    def _collect(self, name: str) -> None:
+        """Wait for the camera to return the pushed frame (processed in its read thread)."""
+        cam = self.cameras[name]
+        frame = cam.async_read(timeout_ms=READ_TIMEOUT_MS)
+        _, captured_t = cam.read_latest_with_timestamp(max_age_ms=READ_TIMEOUT_MS)
+        if captured_t != self._pending[name]:  # not the frame just pushed: a stale one
+            raise RuntimeError(f"{self}: {cam} returned a frame other than the one the sim pushed last")
+        self._tactile[name] = frame
+        del self._pending[name]
+
     def _reset(self) -> None:
-        self._obs, self.last_info = self.env.reset(seed=self.config.seed + self.episode)
+        obs, self.last_info = self.env.reset(seed=self.config.seed + self.episode)
+        self._set_obs(obs)
         self.episode_done = False
 
     def get_observation(self) -> dict:
         if not self.is_connected:
             raise RuntimeError(f"{self} is not connected")
+        for name in list(self._pending):
+            self._collect(name)
         state = self._obs["agent_pos"]
         obs = {key: float(v) for key, v in zip(ACTION_KEYS, state, strict=True)}
-        obs.update(self._obs["pixels"])
+        pixels = self._obs["pixels"]
+        obs["front"] = pixels["front"]
+        if self.config.wrist:
+            obs["wrist"] = pixels["wrist"]
+        obs.update(self._tactile)
         return obs
 
     def send_action_reset(self) -> None:
-        """Start the next episode now if the current one has ended (the teleop plans on the new one)."""
+        """Start the next episode if the current one has ended."""
         if self.episode_done:
             self.episode += 1
             self._reset()
@@ -131,18 +204,25 @@ class LVTGSimRobot(Robot):
         missing = [k for k in ACTION_KEYS if k not in action]
         if missing:
             raise ValueError(f"{self}: action is missing {missing} (expected keys {ACTION_KEYS})")
-        self.send_action_reset()
         target = np.array([float(action[k]) for k in ACTION_KEYS], np.float32)
-        self._obs, _, terminated, truncated, self.last_info = self.env.step(target)
+        obs, _, terminated, truncated, self.last_info = self.env.step(target)
+        self._set_obs(obs)
         if terminated or truncated:
             self.episode_done = True
-            self.episode_infos.append({"episode": self.episode, **self.last_info})
+            outcome = {
+                "episode": self.episode,
+                "seed": self.config.seed + self.episode,
+                **self.last_info,
+                "state": [float(v) for v in self._obs["agent_pos"]],
+            }
+            self.episode_infos.append(outcome)
+            # The only report of `lerobot-rollout --strategy.type=base`, which records nothing.
+            logger.info("lvtg_sim episode ended: %s", json.dumps(outcome))
+            # Reset now, not on the next action: LeRobot's loops read the observation before asking the
+            # policy or teleop (lerobot_record.py L290-300, rollout/strategies/episodic.py L232-238), so
+            # the next action is chosen on, and recorded with, the new episode's first frame.
+            self.send_action_reset()
         return {k: float(v) for k, v in zip(ACTION_KEYS, target, strict=True)}
 
     def disconnect(self) -> None:
-        if self.env is not None:
-            self.env.close()
-            self.env = None
-        with _LOCK:
-            if _SIMS.get(sim_key(self.config.id)) is self:
-                _SIMS.pop(sim_key(self.config.id))
+        self._release()

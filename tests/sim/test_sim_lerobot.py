@@ -5,6 +5,7 @@ import json
 import os
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -12,14 +13,23 @@ import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.envs.configs import EnvConfig
 from lerobot.envs.factory import make_env
+from lerobot.utils.constants import OBS_IMAGES
 
+from lerobot_lvtg.cameras.lvtg import LVTGCamera, LVTGCameraConfig
+from lerobot_lvtg.constants import TACTILE_LEFT, TACTILE_RIGHT
 from lerobot_lvtg.datasets.tactile_calibration import load_dataset_calibrations
 from lerobot_lvtg.scripts.lvtg_sim_generate import GenerateDatasetConfig, SimGenerateConfig, generate
-from lerobot_lvtg.sim.configuration_lvtg_sim import SIM_TASK_EPISODE_LENGTH, LVTGSimEnvConfig
+from lerobot_lvtg.sim.config_lvtg_sim_robot import LVTGSimRobotConfig, sim_tactile_camera, sim_tactile_cameras
+from lerobot_lvtg.sim.configuration_lvtg_sim import (
+    SIM_CALIBRATION_DIR,
+    SIM_TASK_EPISODE_LENGTH,
+    LVTGSimEnvConfig,
+)
 from lerobot_lvtg.sim.env import LVTGSimEnv
 from lerobot_lvtg.sim.fingers import sim_finger_calibration
 from lerobot_lvtg.sim.rollout import run_episode
 from lerobot_lvtg.sim.tasks import TASKS
+from lerobot_lvtg.tactile.enhance import enhance
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
@@ -96,21 +106,152 @@ def test_generator_writes_a_lerobot_dataset_with_calibrations(sim_dataset):
         generate(SimGenerateConfig(dataset=GenerateDatasetConfig(root=str(sim_dataset), num_episodes=1)))
 
 
+def _robot_frames(config, steps: int) -> tuple[list[dict], list[np.ndarray]]:
+    """Observations of the sim robot over `steps` steps of a fixed action sequence, and those actions."""
+    from lerobot.robots.utils import make_robot_from_config
+
+    from lerobot_lvtg.sim.lvtg_sim_robot import ACTION_KEYS
+
+    robot = make_robot_from_config(config)
+    robot.connect()
+    observations, actions = [], []
+    try:
+        assert all(type(cam) is LVTGCamera and cam.is_connected for cam in robot.cameras.values())
+        rng = np.random.default_rng(7)
+        for _ in range(steps):
+            obs = robot.get_observation()
+            observations.append(obs)
+            # Wander a little around the current state: the frames change from step to step.
+            state = np.array([obs[k] for k in ACTION_KEYS], np.float32)
+            action = state + rng.normal(0, 3e-3, 4).astype(np.float32)
+            actions.append(action)
+            robot.send_action(dict(zip(ACTION_KEYS, action.tolist(), strict=True)))
+    finally:
+        robot.disconnect()
+    assert not any(cam.is_connected for cam in robot.cameras.values())
+    return observations, actions
+
+
+def test_sim_robot_tactile_frames_come_through_lvtg_cameras(tmp_path):
+    """The robot's tactile observations are its `lvtg` cameras' output on the sim's raw frames: equal to the
+    env's own rectified frames (`tactile="rectified"`), and to `enhance` of them for output=enhanced."""
+    cameras = {
+        TACTILE_LEFT: sim_tactile_camera("left", "enhanced"),
+        TACTILE_RIGHT: sim_tactile_camera("right"),
+    }
+    config = LVTGSimRobotConfig(id="cams", task="wipe", image_size=32, seed=3, cameras=cameras,
+                                calibration_dir=tmp_path)  # fmt: skip
+    observations, actions = _robot_frames(config, steps=6)
+    again, _ = _robot_frames(config, steps=6)  # deterministic under the seed
+    other, _ = _robot_frames(replace(config, seed=4), steps=1)
+    left = sim_finger_calibration("left")
+    env = LVTGSimEnv("wipe", image_size=32, tactile="rectified")
+    try:
+        expected, _ = env.reset(seed=3)
+        for t, (obs, action) in enumerate(zip(observations, actions, strict=True)):
+            pixels = expected["pixels"]
+            np.testing.assert_array_equal(obs["tactile_right"], pixels["tactile_right"], err_msg=f"step {t}")
+            np.testing.assert_array_equal(
+                obs["tactile_left"],
+                enhance(pixels["tactile_left"], left.reference, left.alpha, left.gain),
+                err_msg=f"step {t}",
+            )
+            np.testing.assert_array_equal(obs["front"], pixels["front"])
+            np.testing.assert_array_equal(obs["tactile_right"], again[t]["tactile_right"])
+            expected, *_ = env.step(action)
+    finally:
+        env.close()
+    # The sensor noise depends on the seed; the frames change over the steps.
+    assert not np.array_equal(observations[0]["tactile_right"], other[0]["tactile_right"])
+    assert not np.array_equal(observations[0]["tactile_right"], observations[-1]["tactile_right"])
+    # output=raw: the sim's raw finger frames, through the camera's colour conversion and size check only.
+    raw, _ = _robot_frames(
+        replace(config, cameras={TACTILE_LEFT: sim_tactile_camera("left", "raw")}), steps=2
+    )
+    assert set(raw[0]) & {TACTILE_LEFT, TACTILE_RIGHT} == {TACTILE_LEFT}
+    env = LVTGSimEnv("wipe", image_size=32, tactile="raw")
+    try:
+        expected, _ = env.reset(seed=3)
+        for t, obs in enumerate(raw):
+            assert obs[TACTILE_LEFT].shape == (96, 128, 3)
+            np.testing.assert_array_equal(
+                obs[TACTILE_LEFT], expected["pixels"][TACTILE_LEFT], err_msg=f"step {t}"
+            )
+            expected, *_ = env.step(actions[t])
+    finally:
+        env.close()
+
+
+def test_sim_robot_config_reports_camera_sizes_and_rejects_bad_cameras(tmp_path):
+    from lerobot.robots.utils import make_robot_from_config
+
+    cameras = {
+        TACTILE_LEFT: sim_tactile_camera("left", "raw"),
+        TACTILE_RIGHT: sim_tactile_camera("right", "enhanced"),
+    }
+    config = LVTGSimRobotConfig(
+        id="sizes", image_size=32, wrist=True, calibration_dir=tmp_path, cameras=cameras
+    )
+    robot = make_robot_from_config(config)
+    features = robot.observation_features
+    assert features["front"] == features["wrist"] == (32, 32, 3)
+    assert features[TACTILE_LEFT] == (96, 128, 3) and features[TACTILE_RIGHT] == (48, 64, 3)
+    assert set(robot.cameras) == {TACTILE_LEFT, TACTILE_RIGHT}  # the RGB cameras are the sim's own
+    assert {n: (c.output, c.index_or_path) for n, c in LVTGSimRobotConfig().cameras.items()} == {
+        TACTILE_LEFT: ("rectified", "push://lvtg_sim/tactile_left"),
+        TACTILE_RIGHT: ("rectified", "push://lvtg_sim/tactile_right"),
+    }
+    assert {c.output for c in sim_tactile_cameras("raw").values()} == {"raw"}
+    folder = LVTGCameraConfig(index_or_path=tmp_path, fps=25, width=128, height=96, output="raw")
+    small = replace(sim_tactile_camera("left"), width=64, height=48)
+    bad = [
+        ({"front": folder}, "the sim's fingers are ['tactile_left', 'tactile_right']"),
+        ({TACTILE_LEFT: folder}, "must be an `lvtg` camera with index_or_path 'push://<name>'"),
+        ({TACTILE_LEFT: small}, "set width=128, height=96"),
+        ({TACTILE_LEFT: sim_tactile_camera("left"), TACTILE_RIGHT: sim_tactile_camera("left")},
+         "use the same source push://lvtg_sim/tactile_left"),
+    ]  # fmt: skip
+    for cameras, message in bad:
+        with pytest.raises(ValueError) as e:
+            LVTGSimRobotConfig(cameras=cameras)
+        assert message in str(e.value)
+
+
+def _stored_image(item: dict, cam: str) -> np.ndarray:
+    """A dataset image (float CHW in [0, 1]) back as the uint8 HWC frame that was written (PNG: lossless)."""
+    return (item[f"{OBS_IMAGES}.{cam}"].numpy().transpose(1, 2, 0) * 255).round().astype(np.uint8)
+
+
+def _record_args(tmp_path, name: str, *extra: str) -> list[str]:
+    """`lerobot-record` arguments for the sim robot + expert, as on the command line."""
+    return [
+        "--robot.type=lvtg_sim", "--robot.id=rec", "--robot.task=fragile_grasp", "--robot.image_size=32",
+        f"--robot.calibration_dir={tmp_path / 'c'}", "--teleop.type=lvtg_sim_expert", "--teleop.id=rec",
+        f"--teleop.calibration_dir={tmp_path / 'c'}", f"--dataset.repo_id=local/{name}",
+        "--dataset.single_task=grasp", f"--dataset.root={tmp_path / name}", "--dataset.num_episodes=1",
+        "--dataset.reset_time_s=0", "--dataset.push_to_hub=false", "--dataset.fps=25", "--play_sounds=false",
+        *extra,
+    ]  # fmt: skip
+
+
 def test_lerobot_record_with_sim_robot_and_expert_teleop(tmp_path):
-    from lerobot.scripts.lerobot_record import DatasetRecordConfig, RecordConfig, record
+    """Stock `lerobot-record` (its CLI parsed by draccus, then `record()`), with the left finger's `lvtg`
+    camera set to output=enhanced from the command line as the README shows."""
+    import draccus
+    from lerobot.scripts.lerobot_record import RecordConfig, record
 
-    from lerobot_lvtg.sim.config_lvtg_sim_expert import LVTGSimExpertConfig
-    from lerobot_lvtg.sim.config_lvtg_sim_robot import LVTGSimRobotConfig
-
-    cfg = RecordConfig(
-        robot=LVTGSimRobotConfig(id="rec", task="fragile_grasp", image_size=32, calibration_dir=tmp_path / "c"),
-        teleop=LVTGSimExpertConfig(id="rec", calibration_dir=tmp_path / "c"),
-        dataset=DatasetRecordConfig(
-            repo_id="local/lvtg_sim_record", single_task="grasp", root=tmp_path / "rec", num_episodes=1,
-            episode_time_s=1.2, reset_time_s=0, push_to_hub=False, fps=25, video=False,
-        ),
-        play_sounds=False,
+    cameras = (
+        "{tactile_left: {type: lvtg, index_or_path: push://lvtg_sim/tactile_left, width: 128, height: 96, "
+        f"fps: 25, output: enhanced, calibration_path: {SIM_CALIBRATION_DIR / 'left.json'}}}, "
+        "tactile_right: {type: lvtg, index_or_path: push://lvtg_sim/tactile_right, width: 128, height: 96, "
+        f"fps: 25, calibration_path: {SIM_CALIBRATION_DIR / 'right.json'}}}}}"
+    )
+    cfg = draccus.parse(
+        RecordConfig,
+        args=_record_args(tmp_path, "rec", f"--robot.cameras={cameras}", "--dataset.episode_time_s=1.2",
+                          "--dataset.video=false"),
     )  # fmt: skip
+    assert cfg.robot.cameras["tactile_left"].output == "enhanced"
     ds = record(cfg)
     assert ds.meta.total_episodes == 1 and ds.meta.total_frames >= 10  # real-time paced: 30 when idle
     assert ds.meta.features["observation.state"]["names"] == [
@@ -125,7 +266,56 @@ def test_lerobot_record_with_sim_robot_and_expert_teleop(tmp_path):
     n = min(ds.meta.total_frames, 15)
     recorded = np.stack([ds[i]["action"].numpy() for i in range(n)])
     np.testing.assert_allclose(recorded[:, :2], frames["action"][:n, :2], atol=1e-5)
-    assert ds.meta.features["observation.images.tactile_left"]["shape"][:2] == (48, 64)
+    for cam in ("tactile_left", "tactile_right"):
+        assert ds.meta.features[f"observation.images.{cam}"]["shape"][:2] == (48, 64)
+    # The stored tactile frames are the lvtg cameras' output: replaying the recorded actions in the env
+    # (rectified frames) and enhancing the left one directly gives them bit-exactly.
+    left = sim_finger_calibration("left")
+    replay = LVTGSimEnv("fragile_grasp", image_size=32, tactile="rectified")
+    try:
+        obs, _ = replay.reset(seed=0)
+        for i in range(n):
+            item = ds[i]
+            stored = {cam: _stored_image(item, cam) for cam in (TACTILE_LEFT, TACTILE_RIGHT)}
+            np.testing.assert_array_equal(stored[TACTILE_RIGHT], obs["pixels"][TACTILE_RIGHT], err_msg=f"{i}")
+            np.testing.assert_array_equal(
+                stored["tactile_left"],
+                enhance(obs["pixels"]["tactile_left"], left.reference, left.alpha, left.gain),
+                err_msg=f"frame {i}",
+            )
+            obs, *_ = replay.step(item["action"].numpy())
+    finally:
+        replay.close()
+
+
+def test_lvtg_record_stores_the_sim_fingers_losslessly_with_their_calibrations(tmp_path):
+    """`lvtg-record` finds the sim robot's `lvtg` cameras like a real robot's: PNG tactile frames next to
+    the video front camera, and the shipped calibrations in the dataset meta."""
+    import draccus
+    from lerobot.scripts.lerobot_record import RecordConfig
+
+    from lerobot_lvtg.cameras.lvtg.recording import RECORDING_FILE, record_with_lvtg
+
+    cfg = draccus.parse(
+        RecordConfig,
+        args=_record_args(tmp_path, "lvtg", "--dataset.episode_time_s=0.4", "--dataset.video=true"),
+    )
+    ds = record_with_lvtg(cfg)
+    features = ds.meta.features
+    assert features["observation.images.front"]["dtype"] == "video"
+    assert features["observation.images.tactile_left"]["dtype"] == "image"
+    assert features["observation.images.tactile_right"]["dtype"] == "image"
+    cals = load_dataset_calibrations(tmp_path / "lvtg")
+    for cam, finger in (("tactile_left", "left"), ("tactile_right", "right")):
+        stored, shipped = cals[cam], sim_finger_calibration(finger)
+        np.testing.assert_array_equal(stored.camera_matrix, shipped.camera_matrix)
+        np.testing.assert_array_equal(stored.roi_corners, shipped.roi_corners)
+        np.testing.assert_array_equal(stored.reference, shipped.reference)
+    recording = json.loads((tmp_path / "lvtg" / "meta" / RECORDING_FILE).read_text())
+    assert {c: e["output"] for c, e in recording["cameras"].items()} == {
+        "tactile_left": "rectified",
+        "tactile_right": "rectified",
+    }
 
 
 def _run(cmd, tmp):
@@ -168,7 +358,6 @@ def test_teleop_without_its_robot_names_the_id(tmp_path):
     from lerobot.teleoperators.utils import make_teleoperator_from_config
 
     from lerobot_lvtg.sim.config_lvtg_sim_expert import LVTGSimExpertConfig
-    from lerobot_lvtg.sim.config_lvtg_sim_robot import LVTGSimRobotConfig
 
     teleop = make_teleoperator_from_config(LVTGSimExpertConfig(id="lonely", calibration_dir=tmp_path))
     teleop.connect()
