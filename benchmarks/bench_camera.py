@@ -20,7 +20,6 @@ over the rounds are reported.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import threading
@@ -218,10 +217,9 @@ def main() -> None:
             f"{name:<18} | {shape:>12} | {100 * s['delivered_fraction']:>8.1f}% | {s['fps_seen']:>6.1f} | "
             f"{s['latency_ms_median']:>8.2f} | {s['latency_ms_p95']:>8.2f} | {s['added_latency_ms_median']:>6.2f} | {proc:>6}"
         )
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    tmp_results = RESULTS.with_suffix(".json.tmp")
-    tmp_results.write_text(json.dumps(results, indent=2) + "\n")
-    tmp_results.replace(RESULTS)
+    from lerobot_lvtg.utils.io import write_json_atomic
+
+    write_json_atomic(RESULTS, results)
     print(f"\nwrote {RESULTS}")
 
 

@@ -12,7 +12,6 @@ Usage:
 """
 
 import argparse
-import json
 import statistics
 import time
 from pathlib import Path
@@ -22,6 +21,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from lerobot_lvtg.encoder.configuration_lvtg_encoder import LVTGEncoderConfig
 from lerobot_lvtg.encoder.modeling_lvtg_encoder import VISUAL_FEATURES_KEY, LVTGEncoder
+from lerobot_lvtg.utils.io import write_json_atomic
 
 KEYS = ("observation.images.front", "observation.images.tactile_left", "observation.images.tactile_right")
 
@@ -175,10 +175,7 @@ def main() -> None:
                 f"  f_v cache {'yes' if r['cached_visual_features'] else 'no ':<4} {r['samples_per_s']:8.2f} samples/s  {speedup}"
             )
         result["pipeline"] = pipe
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_name(f".{args.out.name}.tmp")
-    tmp.write_text(json.dumps(result, indent=2))
-    tmp.replace(args.out)
+    write_json_atomic(args.out, result)
     print(f"wrote {args.out}")
 
 

@@ -13,7 +13,6 @@ Run: `.venv/bin/python benchmarks/bench_import.py [--seconds 2] [--repeats 3]`.
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import statistics
 import sys
@@ -30,6 +29,7 @@ from lvtg_bag_fixtures import stream, write_bag  # noqa: E402
 from lerobot_lvtg.data_import.hdf5 import HDF5ImportConfig, import_hdf5  # noqa: E402
 from lerobot_lvtg.data_import.rosbag import RosbagImportConfig, TopicsConfig, import_rosbags  # noqa: E402
 from lerobot_lvtg.data_import.writer import ImportDatasetConfig  # noqa: E402
+from lerobot_lvtg.utils.io import write_json_atomic  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results" / "import.json"
 H, W = 480, 640
@@ -148,9 +148,8 @@ def main() -> None:
         print(
             f"{name:<34} {row['frames']:>6} {row['median_s']:>9.3f} {row['fps']:>9.1f} {row['ratio_to_baseline']:>10.1f}"
         )
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
     meta = {"image_size": [W, H], "cameras": 3, "seconds": args.seconds, "repeats": args.repeats}
-    RESULTS.write_text(json.dumps({"config": meta, "results": rows}, indent=2))
+    write_json_atomic(RESULTS, {"config": meta, "results": rows})
 
 
 if __name__ == "__main__":

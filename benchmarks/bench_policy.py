@@ -278,12 +278,11 @@ def main() -> None:
     }
     for target, ok in targets.items():
         print(f"target {target}: {'met' if ok else 'NOT met'}")
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
     payload = {"settings": {k: v for k, v in vars(args).items() if k not in ("case", "tmp", "skip_memory")}, "results": results,
                "targets": targets}  # fmt: skip
-    tmp_file = RESULTS.with_suffix(".json.tmp")
-    tmp_file.write_text(json.dumps(payload, indent=2))
-    tmp_file.replace(RESULTS)
+    from lerobot_lvtg.utils.io import write_json_atomic
+
+    write_json_atomic(RESULTS, payload)
     print(f"wrote {RESULTS}")
 
 

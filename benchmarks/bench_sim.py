@@ -7,7 +7,6 @@ Writes benchmarks/results/sim.json. Timings on a shared 2-core machine are noisy
 """
 
 import argparse
-import json
 import os
 import shutil
 import statistics
@@ -101,10 +100,9 @@ def main() -> None:
         "generator_episodes": args.episodes,
         "cpu_count": os.cpu_count(),
     }
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    tmp = RESULTS.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(result, indent=2))
-    os.replace(tmp, RESULTS)
+    from lerobot_lvtg.utils.io import write_json_atomic
+
+    write_json_atomic(RESULTS, result)
     print(f"wrote {RESULTS}")
 
 

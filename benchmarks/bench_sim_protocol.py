@@ -16,7 +16,6 @@ Whatever it shows is reported as is.
 """
 
 import argparse
-import json
 import os
 import sys
 import tempfile
@@ -31,7 +30,7 @@ from lerobot_lvtg.sim.protocol import (
     summarize,
     summarize_offline,
 )
-from lerobot_lvtg.tactile.calibration import write_json_atomic
+from lerobot_lvtg.utils.io import write_json_atomic, write_text_atomic
 
 RESULTS = Path(__file__).parent / "results"
 PRESETS = {
@@ -93,11 +92,8 @@ def main() -> None:
     }  # fmt: skip
     RESULTS.mkdir(parents=True, exist_ok=True)
     # NaN (no successful episode) is written as null: JSON has no NaN.
-    write_json_atomic(RESULTS / f"sim_protocol_{name}.json", json.loads(json.dumps(payload, default=float),
-                      parse_constant=lambda _c: None))  # fmt: skip
-    tmp = RESULTS / f"sim_protocol_{name}.md.tmp"
-    tmp.write_text(header + "\n\n" + md + "\n")
-    os.replace(tmp, RESULTS / f"sim_protocol_{name}.md")
+    write_json_atomic(RESULTS / f"sim_protocol_{name}.json", payload, default=float)
+    write_text_atomic(RESULTS / f"sim_protocol_{name}.md", header + "\n\n" + md + "\n")
     print(f"wrote {RESULTS}/sim_protocol_{name}.json (log: {log})")
 
 

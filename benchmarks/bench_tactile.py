@@ -29,10 +29,11 @@ import cv2
 import numpy as np
 import torch
 
-from lerobot_lvtg.tactile.calibration import TactileCalibration, write_json_atomic
+from lerobot_lvtg.tactile.calibration import TactileCalibration
 from lerobot_lvtg.tactile.enhance import TactileEnhancer, enhance
 from lerobot_lvtg.tactile.processor_tactile import TactileEnhanceStep
 from lerobot_lvtg.tactile.rectify import TactileRectifier, roi_transform
+from lerobot_lvtg.utils.io import write_json_atomic
 
 RESULTS = Path(__file__).parent / "results" / "tactile.json"
 RAW_SIZE = (640, 480)

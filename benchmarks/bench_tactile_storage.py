@@ -19,7 +19,6 @@ synthetic default (45 grey levels at the centre) and a light touch (8 grey level
 from __future__ import annotations
 
 import argparse
-import json
 import tempfile
 import time
 from dataclasses import replace
@@ -37,6 +36,7 @@ from lerobot_lvtg.datasets.synthetic import (
     tactile_reference,
 )
 from lerobot_lvtg.tactile.enhance import TactileEnhancer, grey_levels
+from lerobot_lvtg.utils.io import write_json_atomic
 
 RESULTS = Path(__file__).parent / "results" / "tactile_storage.json"
 
@@ -157,10 +157,7 @@ def main() -> None:
             f"{r['raw_grey_max']:>7.1f} | {r['dark_mae']:>8.2f} | {r['bright_mae']:>10.2f} | {r['dark_max']:>8.1f} | "
             f"{r['dark_corr_in_contact']:>9.3f} | {r['dark_bright_mean_no_contact']:>6.2f} (orig {r['dark_bright_mean_no_contact_original']:.2f})"
         )
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    tmp = RESULTS.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(results, indent=2) + "\n")
-    tmp.replace(RESULTS)
+    write_json_atomic(RESULTS, results)
     print(f"\nwrote {RESULTS}")
 
 

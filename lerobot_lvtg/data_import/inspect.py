@@ -22,7 +22,6 @@ finger's stored frame beside its enhanced frame.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -267,16 +266,3 @@ def contact_sheet(dataset, episode: int = 0, num_timestamps: int = 4) -> tuple[n
     spacer = np.full((4, width, 3), 255, np.uint8)
     sheet = np.concatenate([part for r in rows for part in (r, spacer)][:-1], axis=0)
     return sheet, [p - start for p in picks]
-
-
-def write_png(path: str | Path, image_rgb: np.ndarray) -> Path:
-    """Write an RGB image as PNG atomically (temporary file, then rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    ok, buf = cv2.imencode(".png", cv2.cvtColor(image_rgb, cv2.COLOR_RGB2BGR))
-    if not ok:
-        raise OSError(f"could not encode the contact sheet for {path}")
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(buf.tobytes())
-    os.replace(tmp, path)
-    return path

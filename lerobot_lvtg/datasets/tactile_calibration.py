@@ -18,7 +18,8 @@ import json
 import re
 from pathlib import Path
 
-from lerobot_lvtg.tactile.calibration import CalibrationError, TactileCalibration, write_json_atomic
+from lerobot_lvtg.tactile.calibration import CalibrationError, TactileCalibration
+from lerobot_lvtg.utils.io import write_json_atomic
 
 CALIBRATION_DIR = "lvtg_calibration"
 INDEX_FILE = "index.json"

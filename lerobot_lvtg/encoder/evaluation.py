@@ -10,6 +10,7 @@ hard negatives.
 from __future__ import annotations
 
 import copy
+import io
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,7 +20,7 @@ from torch import Tensor
 
 from lerobot_lvtg.encoder.data import PairDataset, TactileInput
 from lerobot_lvtg.encoder.modeling_lvtg_encoder import LVTGEncoder
-from lerobot_lvtg.tactile.calibration import write_json_atomic
+from lerobot_lvtg.utils.io import write_bytes_atomic, write_json_atomic
 
 logger = logging.getLogger(__name__)
 
@@ -184,10 +185,10 @@ def plot_embedding_map(v: Tensor, t: Tensor, color: Tensor, color_label: str, pa
     ax.set_title(title)
     ax.legend(loc="best")
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp)
+    png = io.BytesIO()
+    fig.savefig(png, format="png")
     plt.close(fig)
-    tmp.replace(path)
+    write_bytes_atomic(path, png.getvalue())
 
 
 def evaluate_encoder(

@@ -38,11 +38,11 @@ from lerobot_lvtg.tactile.calibration import (
     CalibrationError,
     TactileCalibration,
     roi_target_corners,
-    write_png_atomic,
 )
 from lerobot_lvtg.tactile.intrinsics import CheckerboardSpec, calibrate_fisheye
 from lerobot_lvtg.tactile.io import iter_frames, read_image_rgb
 from lerobot_lvtg.tactile.rectify import TactileRectifier, raw_to_undistorted, roi_transform
+from lerobot_lvtg.utils.io import write_png_atomic
 
 logger = logging.getLogger(__name__)
 

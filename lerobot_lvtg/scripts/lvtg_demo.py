@@ -47,7 +47,7 @@ from lerobot.configs import parser
 from lerobot.utils.utils import init_logging
 
 from lerobot_lvtg.policies.act_lvtg.evaluation import evaluate_policy_offline
-from lerobot_lvtg.tactile.calibration import write_json_atomic
+from lerobot_lvtg.utils.io import write_json_atomic, write_text_atomic
 
 VARIANTS = {"vision": "ACT (vision-only)", "raw": "+Tactile, no pretraining", "pretrained": "+Pretraining"}
 # Demo variant name -> act_lvtg tactile_mode in the sim protocol.
@@ -267,19 +267,9 @@ def _demo_sim(cfg: DemoConfig, out: Path, logs: Path, start: float) -> dict:
         "header": header,
         "elapsed_s": elapsed,
     }
-    for name, text in (
-        # NaN (no successful episode) becomes null: JSON has no NaN.
-        (
-            "demo_results.json",
-            json.dumps(
-                json.loads(json.dumps(results_out, default=float), parse_constant=lambda _c: None), indent=2
-            ),
-        ),  # fmt: skip
-        ("demo_table.md", f"{header}\n\n{table}\n\n{note}\n"),
-    ):
-        tmp = out / f".{name}.tmp"
-        tmp.write_text(text)
-        tmp.replace(out / name)
+    # NaN (no successful episode) is written as null: JSON has no NaN.
+    write_json_atomic(out / "demo_results.json", results_out, default=float)
+    write_text_atomic(out / "demo_table.md", f"{header}\n\n{table}\n\n{note}\n")
     print()
     print(header)
     print(table)

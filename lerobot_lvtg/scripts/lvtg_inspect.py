@@ -25,9 +25,8 @@ from lerobot_lvtg.data_import.inspect import (
     DEFAULT_CONTACT_THRESHOLD,
     contact_sheet,
     inspect_dataset,
-    write_png,
 )
-from lerobot_lvtg.tactile.calibration import write_json_atomic
+from lerobot_lvtg.utils.io import write_json_atomic, write_png_atomic
 
 
 @dataclass
@@ -83,7 +82,7 @@ def inspect_tactile(cfg: InspectConfig):
     sheet, frames = contact_sheet(dataset, cfg.episode, cfg.num_timestamps)
     name = cfg.dataset.repo_id.replace("/", "_")
     output = cfg.output or Path(f"lvtg_contact_sheet_{name}_ep{cfg.episode}.png")
-    write_png(output, sheet)
+    write_png_atomic(output, sheet)
     print(f"contact sheet (episode {cfg.episode}, frames {frames}) -> {output}")
     if cfg.json_path is not None:
         content = asdict(summary) | {"root": str(summary.root)}

@@ -25,7 +25,7 @@ from lerobot.configs.policies import PreTrainedConfig
 from lerobot.utils.utils import init_logging
 
 from lerobot_lvtg.sim.configuration_lvtg_sim import LVTGSimEnvConfig
-from lerobot_lvtg.tactile.calibration import write_json_atomic
+from lerobot_lvtg.utils.io import write_json_atomic
 
 CONTROLLERS = ("policy", "expert", "blind")
 
@@ -162,7 +162,9 @@ def run(cfg: SimEvalConfig) -> dict:
     if cfg.output_path:
         out = Path(cfg.output_path)
         payload = {**metrics, "per_episode": [asdict(r) for r in results]}
-        write_json_atomic(out, payload, default=float)
+        # NaN (e.g. no successful episode) stays NaN: `sim.protocol._read_metrics` reads these files back and
+        # does float() / math.isnan on the metrics, which a null (None) would break.
+        write_json_atomic(out, payload, default=float, nan_as_null=False)
     return metrics
 
 

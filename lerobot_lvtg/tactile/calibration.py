@@ -30,15 +30,14 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
-import re
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
+
+from lerobot_lvtg.utils.io import write_json_atomic, write_png_atomic
 
 CALIBRATION_FORMAT = "lvtg_tactile_calibration"
 CALIBRATION_VERSION = 1
@@ -96,29 +95,6 @@ def _polygon_area(points: np.ndarray) -> float:
     return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write to a temporary file in the same folder, then rename over `path` (atomic on POSIX)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def write_png_atomic(path: str | Path, image_rgb: np.ndarray) -> None:
-    """Write an RGB uint8 image as a lossless PNG, atomically."""
-    ok, buf = cv2.imencode(".png", cv2.cvtColor(np.ascontiguousarray(image_rgb), cv2.COLOR_RGB2BGR))
-    if not ok:
-        raise OSError(f"could not encode PNG for {path}")
-    _atomic_write_bytes(Path(path), buf.tobytes())
-
-
 def read_png_rgb(path: str | Path) -> np.ndarray:
     """Read a PNG as RGB uint8 (H, W, 3); raises `CalibrationError` naming the file when unreadable."""
     path = Path(path)
@@ -128,20 +104,6 @@ def read_png_rgb(path: str | Path) -> np.ndarray:
     if image is None:
         raise CalibrationError(f"`reference` file {path} is not a readable image")
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
-
-
-# An innermost JSON list of numbers, as `json.dumps(indent=2)` spreads it over lines.
-_NUMBER_LIST = re.compile(r"\[\s*(-?[0-9.eE+-]+(?:,\s*-?[0-9.eE+-]+)*)\s*\]")
-
-
-def write_json_atomic(path: str | Path, content: dict, default=None) -> None:
-    """Write indented JSON atomically, with lists of numbers kept on one line (readable matrices).
-
-    `default` is `json.dumps`'s converter for values JSON does not know (e.g. `str` for paths).
-    """
-    text = json.dumps(content, indent=2, default=default)
-    text = _NUMBER_LIST.sub(lambda m: "[" + ", ".join(v.strip() for v in m.group(1).split(",")) + "]", text)
-    _atomic_write_bytes(Path(path), (text + "\n").encode())
 
 
 @dataclass(eq=False)

@@ -12,6 +12,7 @@ from lerobot_lvtg.datasets.tactile_calibration import (
     save_dataset_calibrations,
 )
 from lerobot_lvtg.tactile.calibration import CalibrationError, TactileCalibration
+from lerobot_lvtg.utils.io import write_png_atomic
 
 
 @pytest.fixture
@@ -116,8 +117,6 @@ def test_edited_file_fails_the_content_hash(saved):
 
 def test_swapped_reference_png_fails_the_content_hash(saved):
     path, cal = saved
-    from lerobot_lvtg.tactile.calibration import write_png_atomic
-
     write_png_atomic(path.parent / "left_reference.png", 255 - cal.reference)
     with pytest.raises(CalibrationError, match="content_hash"):
         TactileCalibration.load(path)

@@ -39,7 +39,8 @@ from lerobot_lvtg.datasets.tactile_calibration import (
     load_dataset_calibrations,
     save_dataset_calibrations,
 )
-from lerobot_lvtg.tactile.calibration import TactileCalibration, write_json_atomic
+from lerobot_lvtg.tactile.calibration import TactileCalibration
+from lerobot_lvtg.utils.io import write_json_atomic
 
 logger = logging.getLogger(__name__)
 
