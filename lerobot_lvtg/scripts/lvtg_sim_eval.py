@@ -162,9 +162,7 @@ def run(cfg: SimEvalConfig) -> dict:
     if cfg.output_path:
         out = Path(cfg.output_path)
         payload = {**metrics, "per_episode": [asdict(r) for r in results]}
-        # NaN (e.g. no successful episode) stays NaN: `sim.protocol._read_metrics` reads these files back and
-        # does float() / math.isnan on the metrics, which a null (None) would break.
-        write_json_atomic(out, payload, default=float, nan_as_null=False)
+        write_json_atomic(out, payload, default=float)  # NaN (no successful episode) is written as null
     return metrics
 
 

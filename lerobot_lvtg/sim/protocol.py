@@ -135,9 +135,11 @@ def _py(module: str) -> list[str]:
 
 
 def _read_metrics(path: Path) -> dict:
+    """An `lvtg-sim-eval` metrics file without its per-episode results; null (e.g. the duration when no
+    episode succeeded: JSON has no NaN) is read back as NaN, which the summaries skip."""
     metrics = json.loads(path.read_text())
     metrics.pop("per_episode", None)
-    return metrics
+    return {k: (math.nan if v is None else v) for k, v in metrics.items()}
 
 
 def run_task_seed(

@@ -25,9 +25,8 @@ _UMASK = os.umask(0o022)
 os.umask(_UMASK)
 _FILE_MODE = 0o666 & ~_UMASK
 
-# One value of an innermost list as `json.dumps(indent=...)` writes it: a number, null, or (nan_as_null=False)
-# Python's non-standard NaN / Infinity tokens.
-_SCALAR = r"(?:-?[0-9.eE+-]+|null|NaN|-?Infinity)"
+# One value of an innermost list as `json.dumps(indent=...)` writes it here: a number or null.
+_SCALAR = r"(?:-?[0-9.eE+-]+|null)"
 # An innermost list of numbers spread over lines by `indent`. Items are separated by a comma and a *literal*
 # newline, which never occurs inside a JSON string (it is escaped there), so text in strings is never matched.
 _NUMBER_LIST = re.compile(rf"\[\n\s*({_SCALAR}(?:,\n\s*{_SCALAR})*)\n\s*\]")
@@ -68,9 +67,7 @@ def _finite_or_none(value: Any) -> Any:
     return value
 
 
-def write_json_atomic(
-    path: str | Path, content: Any, default: Callable[[Any], Any] | None = None, nan_as_null: bool = True
-) -> None:
+def write_json_atomic(path: str | Path, content: Any, default: Callable[[Any], Any] | None = None) -> None:
     """Write `content` as indented JSON atomically, with innermost lists of numbers on one line.
 
     The output is `json.dumps(content, indent=2)` plus a trailing newline, except that each innermost list of
@@ -84,18 +81,13 @@ def write_json_atomic(
         content: JSON-serialisable value (dicts, lists, tuples, str, numbers, bool, None).
         default: `json.dumps`'s converter for values JSON does not know (e.g. `str` for paths, `float` for
             numpy float32); its result is serialised in turn. Without it such a value raises `TypeError`.
-        nan_as_null: False writes non-finite floats as `json.dumps` does (`NaN`, `Infinity`): not valid JSON,
-            but read back as floats by Python's `json.loads`, for readers that still do arithmetic on them.
 
     Raises:
         TypeError: A value is not serialisable (and `default` does not convert it). The file is untouched.
     """
-    if nan_as_null:
-        converter = None if default is None else (lambda obj: _finite_or_none(default(obj)))
-        # allow_nan=False: anything non-finite that got past the conversion is an error, never invalid JSON.
-        text = json.dumps(_finite_or_none(content), indent=2, default=converter, allow_nan=False)
-    else:
-        text = json.dumps(content, indent=2, default=default)
+    converter = None if default is None else (lambda obj: _finite_or_none(default(obj)))
+    # allow_nan=False: anything non-finite that got past the conversion is an error, never invalid JSON.
+    text = json.dumps(_finite_or_none(content), indent=2, default=converter, allow_nan=False)
     text = _NUMBER_LIST.sub(lambda m: "[" + ", ".join(v.strip() for v in m.group(1).split(",")) + "]", text)
     write_text_atomic(path, text + "\n")
 

@@ -74,14 +74,6 @@ def test_non_finite_floats_are_written_as_null(tmp_path):
     assert math.isnan(content["mean"])  # the caller's object is not modified
 
 
-def test_nan_as_null_false_keeps_python_nan_tokens(tmp_path):
-    path = tmp_path / "metrics.json"
-    write_json_atomic(path, {"duration": float("nan"), "rates": [0.5, float("inf")]}, nan_as_null=False)
-    assert '"rates": [0.5, Infinity]' in path.read_text()
-    back = json.loads(path.read_text())
-    assert math.isnan(back["duration"]) and back["rates"] == [0.5, math.inf]
-
-
 def _raise(_obj):
     raise ValueError("no conversion for this value")
 
