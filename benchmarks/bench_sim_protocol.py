@@ -53,6 +53,7 @@ def main() -> None:
     for key in ("demos", "heldout_demos", "pretrain_steps", "train_steps", "eval_episodes"):
         ap.add_argument(f"--{key}", type=int, help="override the preset's value")
     ap.add_argument("--batch_size", type=int, default=8)
+    ap.add_argument("--device", default="cpu", help="torch device of the policies (e.g. cuda)")
     ap.add_argument("--work_dir", type=Path, help="keep datasets and checkpoints here (default: a temp dir)")
     args = ap.parse_args()
     p = dict(PRESETS[args.preset])
@@ -66,7 +67,7 @@ def main() -> None:
             p[key] = getattr(args, key)
             overridden = True
     name = "custom" if overridden else args.preset
-    budget = ProtocolBudget(**p, batch_size=args.batch_size)
+    budget = ProtocolBudget(**p, batch_size=args.batch_size, device=args.device)
     p["heldout_demos"] = budget.heldout_demos
     work = args.work_dir or Path(tempfile.mkdtemp(prefix="lvtg_sim_protocol_"))
     log = work / "protocol.log"

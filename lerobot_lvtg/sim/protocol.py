@@ -46,7 +46,7 @@ CONTROLLER_NAMES = {
 METRICS = ("completion_rate", "duration_s", "slip_count", "damage_count", "efficiency")
 # Small ACT (the paper's is dim 512, 4 encoder layers: far beyond 2 CPU cores).
 POLICY_ARGS = [
-    "--policy.device=cpu", "--policy.push_to_hub=false", "--policy.pretrained_backbone_weights=null",
+    "--policy.push_to_hub=false", "--policy.pretrained_backbone_weights=null",
     "--policy.dim_model=128", "--policy.n_heads=4", "--policy.dim_feedforward=256", "--policy.n_encoder_layers=2",
     "--policy.n_decoder_layers=1", "--policy.n_vae_encoder_layers=1", "--policy.latent_dim=16",
     "--policy.chunk_size=20", "--policy.n_action_steps=10", "--policy.optimizer_lr=1e-4",
@@ -73,6 +73,7 @@ class ProtocolBudget:
         blind_tune_episodes: Episodes per candidate when tuning the blind constant; None = max(10,
             eval_episodes).
         generate_workers: `lvtg-sim-generate` processes.
+        device: Torch device of the policies' training and evaluation ("cpu", "cuda").
     """
 
     demos: int = 20
@@ -88,6 +89,7 @@ class ProtocolBudget:
     pretrain_lr: float = 1e-3
     blind_tune_episodes: int | None = None
     generate_workers: int = 2
+    device: str = "cpu"
 
     def __post_init__(self):
         for name, allowed in (("tasks", TASKS), ("variants", VARIANTS)):
@@ -202,7 +204,8 @@ def run_task_seed(
         extra = [f"--policy.tactile_encoder_path={encoder}"] if variant == "pretrained" else []
         say(f"[{task} seed {seed}] lerobot-train act_lvtg tactile_mode={variant}: {budget.train_steps} steps")
         timings[f"train_{variant}"] = run_command(_py("lerobot.scripts.lerobot_train") + [
-            "--policy.type=act_lvtg", f"--policy.tactile_mode={variant}", *POLICY_ARGS, *extra,
+            "--policy.type=act_lvtg", f"--policy.tactile_mode={variant}", f"--policy.device={budget.device}",
+            *POLICY_ARGS, *extra,
             f"--dataset.repo_id={repo}", f"--dataset.root={ds}", train_episodes, "--num_workers=0",
             f"--batch_size={budget.batch_size}", f"--steps={budget.train_steps}",
             f"--save_freq={budget.train_steps}", f"--log_freq={max(1, budget.train_steps // 10)}",
@@ -218,7 +221,7 @@ def run_task_seed(
         metrics_file = root / f"eval_{variant}.json"
         say(f"[{task} seed {seed}] lvtg-sim-eval {variant}: {budget.eval_episodes} episodes")
         timings[f"eval_{variant}"] = run_command(_py("lerobot_lvtg.scripts.lvtg_sim_eval") + [
-            f"--policy.path={checkpoint}", "--policy.device=cpu",
+            f"--policy.path={checkpoint}", f"--policy.device={budget.device}",
             f"--env.task={task}", f"--n_episodes={budget.eval_episodes}", f"--output_path={metrics_file}",
         ], log)  # fmt: skip
         rows[variant] = _read_metrics(metrics_file)
