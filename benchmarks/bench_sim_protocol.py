@@ -26,9 +26,8 @@ from lerobot_lvtg.sim.protocol import (
     POLICY_ARGS,
     TASKS,
     ProtocolBudget,
+    protocol_tables,
     run_protocol,
-    summarize,
-    summarize_offline,
 )
 from lerobot_lvtg.utils.io import write_json_atomic, write_text_atomic
 
@@ -73,12 +72,7 @@ def main() -> None:
     log = work / "protocol.log"
     t0 = time.perf_counter()
     results = run_protocol(budget, work, log)
-    summary, md = summarize(results, budget.tasks, budget.controllers)
-    offline_summary, offline_md = summarize_offline(results, budget.tasks, budget.variants)
-    md += (
-        f"\n\nOffline action error on {budget.heldout_demos} held-out expert demos per task (mean |a - a_hat| "
-        "over the predicted chunk, metres):\n\n" + offline_md
-    )
+    summary, offline_summary, md = protocol_tables(results, budget)
     wall = time.perf_counter() - t0
     header = (f"lvtg_sim protocol, budget {name!r}: {p['demos']} demos/task, encoder {p['pretrain_steps']} "
               f"steps, policies {p['train_steps']} steps (batch {args.batch_size}), {p['eval_episodes']} eval "

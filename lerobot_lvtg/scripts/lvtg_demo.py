@@ -227,7 +227,7 @@ def _sim_budget(cfg: DemoConfig):
 
 def _demo_sim(cfg: DemoConfig, out: Path, logs: Path, start: float) -> dict:
     """The paper's protocol on one sim task, small budget; prints and writes the paper-style table."""
-    from lerobot_lvtg.sim.protocol import run_protocol, summarize, summarize_offline
+    from lerobot_lvtg.sim.protocol import protocol_tables, run_protocol
 
     budget = _sim_budget(cfg)
     _progress(
@@ -237,12 +237,7 @@ def _demo_sim(cfg: DemoConfig, out: Path, logs: Path, start: float) -> dict:
         start,
     )
     results = run_protocol(budget, out / "sim", logs / "protocol.log", lambda msg: _progress(msg, start))
-    summary, table = summarize(results, budget.tasks, budget.controllers)
-    offline_summary, offline_table = summarize_offline(results, budget.tasks, budget.variants)
-    table += (
-        f"\n\nOffline action error on {budget.heldout_demos} held-out expert demos (mean |a - a_hat| over the "
-        "predicted chunk, metres):\n\n" + offline_table
-    )
+    summary, offline_summary, table = protocol_tables(results, budget)
     elapsed = time.monotonic() - start
     header = (
         f"lvtg_sim protocol, demo budget: {budget.demos} demos of {cfg.sim_task}, encoder "

@@ -19,6 +19,7 @@ Used by `benchmarks/bench_sim_protocol.py` (presets "smoke", "small", "full") an
 - `run_protocol(budget, work, log)` -> {task: {seed: run_task_seed(...)}}.
 - `summarize(results, tasks, controllers)` -> (summary dict, markdown table), mean and spread over seeds.
 - `summarize_offline(results, tasks, variants)` -> (summary dict, markdown table) of the held-out errors.
+- `protocol_tables(results, budget)` -> (summary, offline summary, both tables as one markdown text).
 """
 
 import json
@@ -327,3 +328,14 @@ def summarize_offline(results: dict, tasks: list[str], variants: list[str]) -> t
                     cells.append(f"{a['mean']:.5f} ± {a['std']:.5f}" if a["n"] > 1 else f"{a['mean']:.5f}")
             lines.append(f"| {task} | {CONTROLLER_NAMES[v]} | " + " | ".join(cells) + " |")
     return summary, "\n".join(lines)
+
+
+def protocol_tables(results: dict, budget: ProtocolBudget) -> tuple[dict, dict, str]:
+    """`summarize` and `summarize_offline` of a `run_protocol` result, and both tables as one markdown text."""
+    summary, table = summarize(results, budget.tasks, budget.controllers)
+    offline_summary, offline_table = summarize_offline(results, budget.tasks, budget.variants)
+    text = (
+        f"{table}\n\nOffline action error on {budget.heldout_demos} held-out expert demos per task "
+        f"(mean |a - a_hat| over the predicted chunk, metres):\n\n{offline_table}"
+    )
+    return summary, offline_summary, text
