@@ -224,17 +224,28 @@ def _param_groups(model: LVTGEncoder, weight_decay: float) -> list[dict]:
 
 
 @torch.no_grad()
-def compute_visual_cache(
+def _visual_features_of_rows(
     model: LVTGEncoder, dataset, rows: list[int], batch_size: int, num_workers: int, device: torch.device
-) -> torch.Tensor:
-    """Frozen f_v features (len(dataset), C_v) for `rows` (other rows stay zero), indexed by `index`."""
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(dataset indices (N,), frozen f_v features (N, C_v)) of `rows`, decoding only the RGB frames."""
     cfg = model.config
     ds = PairDataset(dataset, rows, cfg, decode_visual=True)
     ds.keys = [cfg.visual_key]
     loader = torch.utils.data.DataLoader(ds, batch_size=batch_size, num_workers=num_workers)
-    cache = torch.zeros(len(dataset), model.visual_dim)
+    indices, feats = [], []
     for batch in loader:
-        cache[batch["index"]] = model.visual_features(batch[cfg.visual_key].to(device)).cpu()
+        indices.append(batch["index"])
+        feats.append(model.visual_features(batch[cfg.visual_key].to(device)).cpu())
+    return torch.cat(indices), torch.cat(feats)
+
+
+def compute_visual_cache(
+    model: LVTGEncoder, dataset, rows: list[int], batch_size: int, num_workers: int, device: torch.device
+) -> torch.Tensor:
+    """Frozen f_v features (len(dataset), C_v) for `rows` (other rows stay zero), indexed by `index`."""
+    indices, feats = _visual_features_of_rows(model, dataset, rows, batch_size, num_workers, device)
+    cache = torch.zeros(len(dataset), model.visual_dim)
+    cache[indices] = feats
     return cache
 
 
@@ -251,10 +262,12 @@ def visual_feature_stats(
     """Mean/std of the pooled f_v features over the training rows (the cache, or up to `max_rows` evenly
     spaced rows), for `LVTGEncoder.set_normalization`. Near-constant features (std below 1 % of the median
     std: dead units) are only centred, so noise is not blown up."""
-    if visual_cache is None:
+    if visual_cache is not None:
+        feats = visual_cache[rows]
+    else:  # only the sampled rows' features, not a (len(dataset), C_v) table
         rows = rows[:: max(1, len(rows) // max_rows)][:max_rows]
-        visual_cache = compute_visual_cache(model, dataset, rows, 64, num_workers, device)
-    feats = visual_cache[rows].double()
+        _, feats = _visual_features_of_rows(model, dataset, rows, 64, num_workers, device)
+    feats = feats.double()
     mean, std = feats.mean(dim=0), feats.std(dim=0)
     std = torch.where(std < 1e-2 * std.median(), torch.ones_like(std), std)
     return {"visual_feature_mean": mean.float(), "visual_feature_std": std.float()}
