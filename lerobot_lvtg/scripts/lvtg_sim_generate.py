@@ -31,6 +31,14 @@ from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 from lerobot.utils.utils import init_logging
 
 from lerobot_lvtg.sim.configuration_lvtg_sim import SIM_FPS, STATE_NAMES, LVTGSimEnvConfig
+from lerobot_lvtg.utils.errors import OutputExistsError, UsageError, command
+from lerobot_lvtg.utils.paths import (
+    is_lerobot_dataset,
+    recover_interrupted_replace,
+    remove_stale_temp_dirs,
+    replace_dir,
+    require_writable_dir,
+)
 
 
 @dataclass
@@ -39,7 +47,7 @@ class GenerateDatasetConfig:
     root: str | None = None  # output folder (must not exist); default $HF_LEROBOT_HOME/<repo_id>
     num_episodes: int = 50
     video: bool = True  # RGB cameras as video (tactile frames are always lossless images)
-    vcodec: str = "libsvtav1"  # RGB video codec (LeRobot's default)
+    vcodec: str = "libsvtav1"  # RGB video codec (LeRobot's default; one of LeRobot's VALID_VIDEO_CODECS)
     push_to_hub: bool = False
 
 
@@ -52,7 +60,7 @@ class SimGenerateConfig:
     seed: int = 0  # episode i uses seed + i
     num_workers: int = 2  # processes, each simulating and writing a shard
     only_successful: bool = False  # drop failed episodes (the expert rarely fails)
-    overwrite: bool = False  # delete an existing dataset root first
+    overwrite: bool = False  # replace an existing dataset at the root (once the new one is complete)
 
     def __post_init__(self):
         if self.controller not in ("expert", "blind"):
@@ -63,6 +71,22 @@ class SimGenerateConfig:
             raise ValueError(f"`num_workers` must be >= 1, got {self.num_workers}")
         if self.env.obs_type != "pixels_agent_pos":
             raise ValueError("`env.obs_type` must be 'pixels_agent_pos' to write a dataset with images")
+        if self.dataset.video:
+            rgb_encoder(self.dataset.vcodec)  # refuses a codec LeRobot does not know or this machine lacks
+
+
+def rgb_encoder(vcodec: str):
+    """LeRobot's encoder config of the RGB cameras for `vcodec`.
+
+    Raises:
+        UsageError: LeRobot does not know `vcodec`, or its video backend cannot encode with it here.
+    """
+    from lerobot.configs.video import RGBEncoderConfig
+
+    try:
+        return RGBEncoderConfig(vcodec=vcodec)
+    except (ValueError, ImportError) as e:
+        raise UsageError(f"`dataset.vcodec`: {e}") from None
 
 
 def dataset_features(env_cfg: LVTGSimEnvConfig, video: bool) -> dict:
@@ -95,6 +119,7 @@ def write_shard(shard: dict, progress=None) -> list[dict]:
     dataset = LeRobotDataset.create(
         repo_id=shard["repo_id"], fps=SIM_FPS, features=shard["features"], root=shard["root"],
         robot_type="lvtg_sim", use_videos=shard["video"], image_writer_threads=2,
+        rgb_encoder=rgb_encoder(shard["vcodec"]) if shard["video"] else None,
     )  # fmt: skip
     outcomes = []
     try:
@@ -161,6 +186,28 @@ def _run_shards(shards: list[dict], total: int, desc: str) -> list[list[dict]]:
     return [done[i] for i in range(len(shards))]
 
 
+def check_output_root(root: Path, overwrite: bool) -> None:
+    """Refuse an output root that exists, unless `overwrite` and it is a LeRobot dataset; and a read-only one.
+
+    Raises:
+        OutputExistsError: `root` exists and `overwrite` is False.
+        UsageError: `root` exists but is not a LeRobot dataset (`overwrite` only ever replaces a dataset).
+        NotWritableError: `root`, or the folder it would be created in, is read-only.
+    """
+    if root.exists():
+        if not overwrite:
+            raise OutputExistsError(
+                f"`dataset.root`: {root} already exists (pass --overwrite=true to replace the dataset there)"
+            )
+        if not is_lerobot_dataset(root):
+            raise UsageError(
+                f"`dataset.root`: {root} exists and is not a LeRobot dataset (no meta/info.json); "
+                "--overwrite=true only replaces a dataset, choose another folder"
+            )
+    # The new dataset is written beside `root` and swapped in: the parent must be writable.
+    require_writable_dir(root.parent, "dataset.root")
+
+
 def generate(cfg: SimGenerateConfig) -> Path:
     """Generate the dataset; returns its root.
 
@@ -177,10 +224,10 @@ def generate(cfg: SimGenerateConfig) -> Path:
     from lerobot_lvtg.sim.tasks import task_class
 
     root = Path(cfg.dataset.root) if cfg.dataset.root else HF_LEROBOT_HOME / cfg.dataset.repo_id
-    if root.exists():
-        if not cfg.overwrite:
-            raise FileExistsError(f"dataset root {root} already exists (pass --overwrite=true to replace it)")
-        shutil.rmtree(root)
+    # What a killed run left beside the root: its temporary dataset, or the old dataset moved aside.
+    recover_interrupted_replace(root)
+    remove_stale_temp_dirs(root.parent, f".{root.name}.tmp")
+    check_output_root(root, cfg.overwrite)
     blind_value = cfg.blind_value
     if cfg.controller == "blind" and blind_value is None:
         # Tune on seeds disjoint from the dataset's.
@@ -201,6 +248,7 @@ def generate(cfg: SimGenerateConfig) -> Path:
          "repo_id": cfg.dataset.repo_id if workers == 1 else f"{cfg.dataset.repo_id}_shard{k}",
          "seeds": [cfg.seed + i for i in range(bounds[k], bounds[k + 1])], "env_kwargs": env_kwargs,
          "features": dataset_features(cfg.env, cfg.dataset.video), "video": cfg.dataset.video,
+         "vcodec": cfg.dataset.vcodec,
          "controller": cfg.controller, "blind_value": blind_value, "only_successful": cfg.only_successful,
          "task": task_class(cfg.env.task).description}
         for k in range(workers)
@@ -227,7 +275,10 @@ def generate(cfg: SimGenerateConfig) -> Path:
         save_dataset_calibrations(final, cams, representations=dict.fromkeys(cams, cfg.env.tactile))
         lines = "".join(json.dumps({"episode_index": i, **o}) + "\n" for i, o in enumerate(outcomes))
         (final / "meta" / "lvtg_sim_episodes.jsonl").write_text(lines)
-        os.replace(final, root)
+        # The old dataset (with --overwrite) is replaced only now that the new one is complete.
+        if root.exists():
+            check_output_root(root, cfg.overwrite)
+        replace_dir(final, root)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     rate = np.mean([o["success"] for o in outcomes])
@@ -249,9 +300,15 @@ class _BarProgress:
 
 
 @parser.wrap()
-def main(cfg: SimGenerateConfig) -> None:
-    init_logging()
+def generate_cli(cfg: SimGenerateConfig) -> None:
     generate(cfg)
+
+
+@command("lvtg-sim-generate")
+def main() -> None:
+    """Console entry point `lvtg-sim-generate`; refusals end in one line and exit status 2."""
+    init_logging()
+    generate_cli()
 
 
 if __name__ == "__main__":

@@ -1,0 +1,44 @@
+"""Helpers of the bad-input tests: run a command in-process, and checksum a folder before and after."""
+
+import hashlib
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+
+def tree_checksums(root: Path) -> dict[str, str]:
+    """Relative path -> sha256 of every file, and "<dir>" for every folder, under `root` (hidden ones too)."""
+    root = Path(root)
+    out = {}
+    for dirpath, dirnames, filenames in os.walk(root):
+        for d in dirnames:
+            out[str(Path(dirpath, d).relative_to(root))] = "<dir>"
+        for f in filenames:
+            path = Path(dirpath, f)
+            out[str(path.relative_to(root))] = hashlib.sha256(path.read_bytes()).hexdigest()
+    return out
+
+
+@pytest.fixture
+def run_cli(monkeypatch, capsys):
+    """`run_cli(entry_point, *args) -> (exit status, last line of stderr, all output)`, in this process.
+
+    `entry_point` is a console entry point built with `lerobot_lvtg.utils.errors.command`.
+    """
+
+    def run(entry_point, *args: str):
+        capsys.readouterr()
+        monkeypatch.setattr(sys, "argv", [entry_point.command_name, *args])
+        try:
+            code = entry_point.run()
+        except SystemExit as e:  # argparse
+            code = e.code
+        out = capsys.readouterr()
+        lines = [line for line in out.err.splitlines() if line.strip()]
+        return code, (lines[-1] if lines else ""), out.out + out.err
+
+    return run
