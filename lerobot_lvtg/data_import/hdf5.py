@@ -41,6 +41,7 @@ from lerobot_lvtg.data_import.writer import (
     push_dataset,
     vector_feature,
 )
+from lerobot_lvtg.utils.values import first_non_finite
 
 LAYOUTS = {
     "aloha": {"state": "/observations/qpos", "action": "/action", "images": "/observations/images"},
@@ -194,6 +195,12 @@ def _inspect_episode(path: Path, cfg: HDF5ImportConfig) -> tuple[_Episode, dict[
                         f"{key} (images must map to {OBS_IMAGES}.<camera>)"
                     )
                 shapes[key] = (ds.shape[1],) if ds.ndim == 2 else (1,)
+                found = first_non_finite(ds[()])
+                if found is not None:
+                    raise DataImportError(
+                        f"episode {path}: HDF5 dataset {hpath!r} ({key}) holds a non-finite value {found[1]} at "
+                        f"index {list(found[0])}; states and actions must be finite"
+                    )
         if len(set(lengths.values())) > 1:
             detail = ", ".join(f"{p}: {n}" for p, n in lengths.items())
             raise DataImportError(f"episode {path}: datasets have mismatched lengths ({detail})")

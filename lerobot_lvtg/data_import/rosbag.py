@@ -35,6 +35,7 @@ from lerobot_lvtg.data_import.writer import (
     push_dataset,
     vector_feature,
 )
+from lerobot_lvtg.utils.values import first_non_finite
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 VECTOR_TYPES = (
@@ -230,22 +231,38 @@ def _header_stamp_ns(msg) -> int:
 
 
 def _decode(stream: _Stream, msg, where: str) -> np.ndarray:
-    """One message of a stream as the array stored in the dataset."""
-    if stream.kind == "image":
-        if stream.msgtype == "sensor_msgs/msg/CompressedImage":
-            image = decode_compressed_image(msg, where)
-        else:
-            image = decode_raw_image(msg, where)
-        if stream.rectifier is not None:
-            from lerobot_lvtg.tactile.calibration import CalibrationError
+    """One message of a stream as the array stored in the dataset (vectors: checked to be finite)."""
+    if stream.kind != "image":
+        values = _decode_vector(stream, msg, where)
+        found = first_non_finite(values)
+        if found is not None:
+            name = stream.joint_field if stream.msgtype == "sensor_msgs/msg/JointState" else "data"
+            raise DataImportError(
+                f"{where} ({stream.key}): `{name}` holds a non-finite value {found[1]} at index "
+                f"{list(found[0])}; states and actions must be finite"
+            )
+        return values
+    return _decode_image(stream, msg, where)
 
-            try:
-                image = stream.rectifier(image)
-            except CalibrationError as e:
-                raise DataImportError(
-                    f"{where}: cannot rectify with `calibration.{stream.key.split('.')[-1]}`: {e}"
-                ) from e
-        return image
+
+def _decode_image(stream: _Stream, msg, where: str) -> np.ndarray:
+    if stream.msgtype == "sensor_msgs/msg/CompressedImage":
+        image = decode_compressed_image(msg, where)
+    else:
+        image = decode_raw_image(msg, where)
+    if stream.rectifier is not None:
+        from lerobot_lvtg.tactile.calibration import CalibrationError
+
+        try:
+            image = stream.rectifier(image)
+        except CalibrationError as e:
+            raise DataImportError(
+                f"{where}: cannot rectify with `calibration.{stream.key.split('.')[-1]}`: {e}"
+            ) from e
+    return image
+
+
+def _decode_vector(stream: _Stream, msg, where: str) -> np.ndarray:
     if stream.msgtype == "sensor_msgs/msg/JointState":
         values = np.asarray(getattr(msg, stream.joint_field), dtype=np.float64)
         names = list(msg.name)

@@ -22,6 +22,7 @@ from lerobot.utils.constants import HF_LEROBOT_HOME, OBS_IMAGES
 
 from lerobot_lvtg.constants import TACTILE_LEFT, TACTILE_RIGHT
 from lerobot_lvtg.data_import.errors import DataImportError
+from lerobot_lvtg.utils.values import require_finite_frame
 
 IMPORT_REPORT_FILE = "lvtg_import.json"
 IMAGE_NAMES = ["height", "width", "channels"]
@@ -173,7 +174,12 @@ class StagedDataset:
             self.abort()
 
     def add_frame(self, frame: dict) -> None:
-        """Append one frame (feature key -> array) to the current episode."""
+        """Append one frame (feature key -> array) to the current episode; states and actions must be finite.
+
+        Raises:
+            NonFiniteValueError: A state or action value is NaN or infinite (nothing is written).
+        """
+        require_finite_frame(frame, f"episode {self.num_episodes}, frame {self._frames_in_episode}")
         self.dataset.add_frame({**frame, "task": self.cfg.single_task})
         self._frames_in_episode += 1
 

@@ -16,28 +16,22 @@ lvtg-import-hdf5 \
 ```
 """
 
-import logging
-import sys
-
 from lerobot.configs import parser
 from lerobot.utils.utils import init_logging
 
-from lerobot_lvtg.data_import.errors import DataImportError
 from lerobot_lvtg.data_import.hdf5 import HDF5ImportConfig, import_hdf5
+from lerobot_lvtg.utils.errors import command
 
 
 @parser.wrap()
 def import_hdf5_episodes(cfg: HDF5ImportConfig):
-    """Run the import; bad input exits with status 2 and the reason."""
-    try:
-        result = import_hdf5(cfg)
-    except DataImportError as e:
-        logging.error(f"lvtg-import-hdf5: {e}")
-        sys.exit(2)
+    """Run the import (bad input raises `DataImportError`, which `main` reports in one line, exit status 2)."""
+    result = import_hdf5(cfg)
     print(f"{result.num_episodes} episodes, {result.num_frames} frames -> {result.root}")
     return result
 
 
+@command("lvtg-import-hdf5")
 def main():
     """Console entry point `lvtg-import-hdf5`."""
     init_logging()

@@ -20,28 +20,22 @@ lvtg-import-rosbag \
 ```
 """
 
-import logging
-import sys
-
 from lerobot.configs import parser
 from lerobot.utils.utils import init_logging
 
-from lerobot_lvtg.data_import.errors import DataImportError
 from lerobot_lvtg.data_import.rosbag import RosbagImportConfig, format_report, import_rosbags
+from lerobot_lvtg.utils.errors import command
 
 
 @parser.wrap()
 def import_rosbag(cfg: RosbagImportConfig):
-    """Run the import and print the per-stream offsets; bad input exits with status 2 and the reason."""
-    try:
-        result = import_rosbags(cfg)
-    except DataImportError as e:
-        logging.error(f"lvtg-import-rosbag: {e}")
-        sys.exit(2)
+    """Run the import and print the per-stream offsets (bad input raises `DataImportError`: exit status 2)."""
+    result = import_rosbags(cfg)
     print(format_report(result))
     return result
 
 
+@command("lvtg-import-rosbag")
 def main():
     """Console entry point `lvtg-import-rosbag`."""
     init_logging()

@@ -14,15 +14,12 @@ With `LVTG_DEBUG=1` in the environment, or `--debug` on the command line (remove
 are parsed), the traceback is printed first; the last line is the same.
 
 ```python
-from lerobot_lvtg.utils.errors import UsageError, run_command
+from lerobot_lvtg.utils.errors import UsageError, command
 
 
+@command("lvtg-something")
 def main():
-    ...
-
-
-if __name__ == "__main__":
-    run_command(main, "lvtg-something")
+    ...  # raise UsageError("`--frames`: folder captures/ holds no PNG files")
 ```
 """
 
@@ -178,16 +175,20 @@ def run_command(fn: Callable[[], Any], command: str | None = None) -> None:
 
 
 def command(name: str) -> Callable[[Callable[[], Any]], Callable[[], None]]:
-    """Decorator form of `run_command` for a console entry point: `@command("lvtg-inspect") def main(): ...`.
+    """Decorator of a console entry point: `@command("lvtg-inspect") def main(): ...`.
 
-    The decorated function, called with no arguments, exits the process; `.run()` on it returns the exit
-    status instead (for tests and for calling one command from another).
+    The decorated function returns None when the command succeeds and raises `SystemExit` with the exit
+    status otherwise (after printing the one-line reason), so it works as a `[project.scripts]` entry point,
+    under `if __name__ == "__main__": main()`, and when called from Python on success. `.run()` on it returns
+    the exit status instead of raising.
     """
 
     def decorate(fn: Callable[[], Any]) -> Callable[[], None]:
         @functools.wraps(fn)
         def entry_point() -> None:
-            run_command(fn, name)
+            code = call_command(fn, name)
+            if code:
+                raise SystemExit(code)
 
         entry_point.run = lambda: call_command(fn, name)  # type: ignore[attr-defined]
         entry_point.command_name = name  # type: ignore[attr-defined]

@@ -41,6 +41,7 @@ from lerobot_lvtg.datasets.tactile_calibration import (
 )
 from lerobot_lvtg.tactile.calibration import TactileCalibration
 from lerobot_lvtg.utils.io import write_json_atomic
+from lerobot_lvtg.utils.values import require_finite_frame
 
 logger = logging.getLogger(__name__)
 
@@ -168,6 +169,13 @@ def lvtg_recording_dataset_class(
             dataset = super().create(repo_id, fps, features, *args, **kwargs)
             write_recording_metadata(dataset.root, cameras, calibrations, dataset.features)
             return dataset
+
+        def add_frame(self, frame: dict) -> None:
+            # A NaN / inf state or action (a motor read gone wrong) would poison `meta/stats.json`.
+            buffer = getattr(getattr(self, "writer", None), "episode_buffer", None) or {}
+            where = f"dataset {self.root}, episode {self.meta.total_episodes}, frame {buffer.get('size', 0)}"
+            require_finite_frame(frame, where)
+            super().add_frame(frame)
 
         @classmethod
         def resume(cls, *args: Any, **kwargs: Any) -> LeRobotDataset:
