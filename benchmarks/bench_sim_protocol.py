@@ -23,22 +23,25 @@ import time
 from pathlib import Path
 
 from lerobot_lvtg.sim.protocol import (
-    POLICY_ARGS,
+    EXTRA_VARIANTS,
     TASKS,
+    VARIANTS,
     ProtocolBudget,
+    learning_curve_table,
+    plot_learning_curves,
     protocol_tables,
     run_protocol,
 )
-from lerobot_lvtg.utils.io import write_json_atomic, write_text_atomic
+from lerobot_lvtg.utils.io import write_bytes_atomic, write_json_atomic, write_text_atomic
 
 RESULTS = Path(__file__).parent / "results"
 PRESETS = {
     # demos per task, encoder steps, policy steps, eval episodes, seeds, tasks (+ held-out demos, default 10)
     "smoke": {"demos": 4, "pretrain_steps": 4, "train_steps": 4, "eval_episodes": 2, "seeds": [0], "tasks": ["fragile_grasp"],
-              "heldout_demos": 2},
+              "heldout_demos": 2, "curve_points": 2, "curve_episodes": 1},
     "small": {"demos": 20, "pretrain_steps": 200, "train_steps": 300, "eval_episodes": 20, "seeds": [0], "tasks": list(TASKS)},
-    "cpu": {"demos": 40, "pretrain_steps": 600, "train_steps": 2000, "eval_episodes": 20, "seeds": [0],
-            "tasks": ["fragile_grasp"]},
+    "cpu": {"demos": 40, "pretrain_steps": 600, "train_steps": 3000, "eval_episodes": 50, "seeds": [0],
+            "tasks": ["fragile_grasp"], "curve_points": 3, "curve_episodes": 20},
     "full": {"demos": 200, "pretrain_steps": 3000, "train_steps": 20000, "eval_episodes": 50, "seeds": [0, 1, 2],
                  "tasks": list(TASKS)},
 }  # fmt: skip
@@ -49,8 +52,14 @@ def main() -> None:
     ap.add_argument("--preset", choices=sorted(PRESETS), default="smoke")
     ap.add_argument("--tasks", nargs="*", choices=TASKS)
     ap.add_argument("--seeds", nargs="*", type=int)
-    for key in ("demos", "heldout_demos", "pretrain_steps", "train_steps", "eval_episodes"):
+    ap.add_argument("--variants", nargs="*", choices=(*VARIANTS, *EXTRA_VARIANTS))
+    for key in ("demos", "heldout_demos", "pretrain_steps", "train_steps", "eval_episodes", "curve_points",
+                "curve_episodes", "n_action_steps"):  # fmt: skip
         ap.add_argument(f"--{key}", type=int, help="override the preset's value")
+    ap.add_argument("--temporal_ensemble_coeff", type=float, help="ACT's ensembling coefficient; -1 = off")
+    ap.add_argument("--relative_action_joints", nargs="*", help="state-relative action dims (none: absolute)")
+    ap.add_argument("--trainer", choices=("lvtg-train", "lerobot-train"))
+    ap.add_argument("--name", help="results file name (default: the preset, or 'custom' when overridden)")
     ap.add_argument("--batch_size", type=int, default=8)
     ap.add_argument("--device", default="cpu", help="torch device of the policies (e.g. cuda)")
     ap.add_argument("--work_dir", type=Path, help="keep datasets and checkpoints here (default: a temp dir)")
@@ -61,11 +70,17 @@ def main() -> None:
     if args.seeds:
         p["seeds"] = args.seeds
     overridden = False
-    for key in ("demos", "heldout_demos", "pretrain_steps", "train_steps", "eval_episodes"):
+    for key in ("demos", "heldout_demos", "pretrain_steps", "train_steps", "eval_episodes", "curve_points",
+                "curve_episodes", "n_action_steps", "variants", "relative_action_joints", "trainer"):  # fmt: skip
         if getattr(args, key) is not None:
             p[key] = getattr(args, key)
             overridden = True
-    name = "custom" if overridden else args.preset
+    if args.temporal_ensemble_coeff is not None:
+        p["temporal_ensemble_coeff"] = (
+            None if args.temporal_ensemble_coeff < 0 else args.temporal_ensemble_coeff
+        )
+        overridden = True
+    name = args.name or ("custom" if overridden else args.preset)
     budget = ProtocolBudget(**p, batch_size=args.batch_size, device=args.device)
     p["heldout_demos"] = budget.heldout_demos
     work = args.work_dir or Path(tempfile.mkdtemp(prefix="lvtg_sim_protocol_"))
@@ -73,6 +88,8 @@ def main() -> None:
     t0 = time.perf_counter()
     results = run_protocol(budget, work, log)
     summary, offline_summary, md = protocol_tables(results, budget)
+    md += "\n\nLearning curves (closed loop and held-out gripper error per checkpoint):\n\n"
+    md += learning_curve_table(results, budget)
     wall = time.perf_counter() - t0
     header = (f"lvtg_sim protocol, budget {name!r}: {p['demos']} demos/task, encoder {p['pretrain_steps']} "
               f"steps, policies {p['train_steps']} steps (batch {args.batch_size}), {p['eval_episodes']} eval "
@@ -81,7 +98,7 @@ def main() -> None:
     print(md)
     payload = {
         "command": "python benchmarks/bench_sim_protocol.py " + " ".join(sys.argv[1:]),
-        "preset": name, "budget": p, "batch_size": args.batch_size, "policy_args": POLICY_ARGS,
+        "preset": name, "budget": p, "batch_size": args.batch_size, "policy_args": budget.policy_args(),
         "summary": summary, "offline_summary": offline_summary, "per_seed": {t: {str(s): r for s, r in v.items()} for t, v in results.items()},
         "wall_s": wall, "table_markdown": md, "header": header,
     }  # fmt: skip
@@ -89,7 +106,8 @@ def main() -> None:
     # NaN (no successful episode) is written as null: JSON has no NaN.
     write_json_atomic(RESULTS / f"sim_protocol_{name}.json", payload, default=float)
     write_text_atomic(RESULTS / f"sim_protocol_{name}.md", header + "\n\n" + md + "\n")
-    print(f"wrote {RESULTS}/sim_protocol_{name}.json (log: {log})")
+    write_bytes_atomic(RESULTS / f"sim_protocol_{name}_curves.png", plot_learning_curves(results, budget))
+    print(f"wrote {RESULTS}/sim_protocol_{name}.json, .md and _curves.png (log: {log})")
 
 
 if __name__ == "__main__":

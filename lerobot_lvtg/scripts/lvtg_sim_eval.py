@@ -9,6 +9,7 @@ Examples:
     ```shell
     lvtg-sim-eval --env.task=wipe --controller=expert
     lvtg-sim-eval --env.task=wipe --controller=blind
+    lvtg-sim-eval --env.task=pour --controller=expert --touch_refresh_steps=10   # how reactive must it be?
     lvtg-sim-eval --env.task=fragile_grasp --policy.path=outputs/train/act/checkpoints/last/pretrained_model \\
         --policy.device=cpu --output_path=eval_fragile.json
     ```
@@ -41,6 +42,9 @@ class SimEvalConfig:
     blind_value: float | None = None  # the blind constant; None = tuned on `blind_tune_episodes` seeds
     blind_tune_episodes: int = 30
     output_path: str | None = None  # write the metrics (and per-episode results) as JSON here
+    # Diagnostic of the expert: its touch readings refreshed only every N control steps (what a policy
+    # running open-loop chunks of N actions sees); 1 = the plain expert.
+    touch_refresh_steps: int = 1
 
     def __post_init__(self):
         policy_path = parser.get_path_arg("policy")
@@ -55,10 +59,26 @@ class SimEvalConfig:
             raise ValueError("`controller=policy` needs `--policy.path=<checkpoint>/pretrained_model`")
         if self.n_episodes < 1:
             raise ValueError(f"`n_episodes` must be positive, got {self.n_episodes}")
+        if self.touch_refresh_steps < 1:
+            raise ValueError(f"`touch_refresh_steps` must be >= 1, got {self.touch_refresh_steps}")
+        if self.touch_refresh_steps != 1 and self.controller != "expert":
+            raise ValueError(
+                f"`touch_refresh_steps` applies to `controller=expert` only, got controller={self.controller!r}"
+            )
 
     @classmethod
     def __get_path_fields__(cls) -> list[str]:
         return ["policy"]
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """Wilson score interval of a success rate (95 % by default): honest at small n and at 0 or 1."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return (max(0.0, centre - half), min(1.0, centre + half))
 
 
 def summarize(results) -> dict:
@@ -70,6 +90,7 @@ def summarize(results) -> dict:
     return {
         "episodes": n,
         "completion_rate": rate,
+        "completion_ci95": list(wilson_interval(len(successes), n)),
         "duration_s": duration,
         "slip_count": int(sum(r.slip_count for r in results)),
         "slips_per_episode": float(np.mean([r.slip_count for r in results])) if n else 0.0,
@@ -82,10 +103,11 @@ def summarize(results) -> dict:
 
 
 def format_metrics(name: str, m: dict) -> str:
-    head = f"{'controller':<22} {'episodes':>8} {'completion':>10} {'duration_s':>10} {'slips':>6} {'damage':>6} {'efficiency':>10}"
+    head = f"{'controller':<22} {'episodes':>8} {'completion':>10} {'95% CI':>12} {'duration_s':>10} {'slips':>6} {'damage':>6} {'efficiency':>10}"
     dur = "-" if math.isnan(m["duration_s"]) else f"{m['duration_s']:.2f}"
-    row = (f"{name:<22} {m['episodes']:>8} {m['completion_rate']:>10.2f} {dur:>10} {m['slip_count']:>6} "
-           f"{m['damage_count']:>6} {m['efficiency']:>10.3f}")  # fmt: skip
+    lo, hi = m["completion_ci95"]
+    row = (f"{name:<22} {m['episodes']:>8} {m['completion_rate']:>10.2f} {f'[{lo:.2f}, {hi:.2f}]':>12} {dur:>10} "
+           f"{m['slip_count']:>6} {m['damage_count']:>6} {m['efficiency']:>10.3f}")  # fmt: skip
     return head + "\n" + row
 
 
@@ -145,8 +167,11 @@ def run(cfg: SimEvalConfig) -> dict:
         results = evaluate_policy(cfg, seeds)
         name = f"policy ({cfg.policy.type})"
     elif cfg.controller == "expert":
-        results = run_episodes(cfg.env.task, "expert", seeds)
+        results = run_episodes(cfg.env.task, "expert", seeds, touch_refresh_steps=cfg.touch_refresh_steps)
         name = "expert (touch)"
+        if cfg.touch_refresh_steps > 1:
+            name = f"expert (touch every {cfg.touch_refresh_steps})"
+            extra["touch_refresh_steps"] = cfg.touch_refresh_steps
     else:
         value = cfg.blind_value
         if value is None:

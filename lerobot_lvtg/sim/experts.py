@@ -225,8 +225,52 @@ BLIND: dict[str, tuple[type[Controller], str, tuple[float, ...]]] = {
 }
 
 
-def make_expert(task: SimTask, rng: np.random.Generator | None = None) -> Controller:
-    return EXPERTS[task.name](task, rng)
+class StaleTouch(Controller):
+    """Diagnostic: a controller whose touch readings are refreshed only every `refresh_steps` control steps.
+
+    This is what a policy executing open-loop chunks of N actions perceives. While the wrapped controller
+    acts, the physics' touch readings (pad normal forces, contact forces) and the wipe task's force (the
+    sponge edge on the gel) return the values cached at the last refresh step; the task's own checks
+    (damage, slip, success) always read the true physics. `refresh_steps=1` is the plain controller.
+    """
+
+    def __init__(self, inner: Controller, refresh_steps: int):
+        if refresh_steps < 1:
+            raise ValueError(f"`refresh_steps` must be >= 1, got {refresh_steps}")
+        super().__init__(inner.task, inner.rng)
+        self.inner = inner
+        self.refresh_steps = int(refresh_steps)
+
+    def reset(self):
+        self.inner.reset()
+        self._cache: dict | None = None
+
+    def act(self):
+        task, physics = self.task, self.task.physics
+        if self._cache is None or task.state.step % self.refresh_steps == 0:
+            self._cache = {"pad_normal_forces": physics.pad_normal_forces(), "touch": physics.touch()}
+            if isinstance(task, WipeTask):
+                self._cache["wipe_force"] = task.wipe_force()
+        cache = self._cache
+        # Instance attributes shadow the methods for the duration of the inner controller's act().
+        physics.pad_normal_forces = lambda: cache["pad_normal_forces"].copy()
+        physics.touch = lambda: cache["touch"]
+        if "wipe_force" in cache:
+            task.wipe_force = lambda: cache["wipe_force"]
+        try:
+            return self.inner.act()
+        finally:
+            del physics.pad_normal_forces, physics.touch
+            if "wipe_force" in cache:
+                del task.wipe_force
+
+
+def make_expert(
+    task: SimTask, rng: np.random.Generator | None = None, touch_refresh_steps: int = 1
+) -> Controller:
+    """The task's expert; with `touch_refresh_steps` > 1, the `StaleTouch` diagnostic of it."""
+    expert = EXPERTS[task.name](task, rng)
+    return expert if touch_refresh_steps == 1 else StaleTouch(expert, touch_refresh_steps)
 
 
 def make_blind(task: SimTask, value: float, rng: np.random.Generator | None = None) -> Controller:

@@ -36,11 +36,25 @@ import numpy as np
 
 TASKS = ("fragile_grasp", "wipe", "pour")
 VARIANTS = ("none", "raw", "pretrained")
+# Variants beyond the paper's three (off by default): the pretrained encoder's tactile feature-map cells as
+# extra tokens, to measure whether a richer view of the frozen encoder makes the policy read touch.
+EXTRA_VARIANTS = ("pretrained_feature_map",)
+VARIANT_ARGS = {
+    "none": ["--policy.tactile_mode=none"],
+    "raw": ["--policy.tactile_mode=raw"],
+    # The frozen encoder's embeddings are cached per frame (exact: the protocol uses no image augmentation).
+    "pretrained": ["--policy.tactile_mode=pretrained", "--policy.tactile_cache_features=true"],
+    "pretrained_feature_map": [
+        "--policy.tactile_mode=pretrained", "--policy.tactile_cache_features=true",
+        "--policy.tactile_tokens=feature_map",
+    ],
+}  # fmt: skip
 BASELINES = ("expert", "blind")
 CONTROLLER_NAMES = {
     "none": "ACT (vision)",
     "raw": "+ tactile",
     "pretrained": "+ pretraining",
+    "pretrained_feature_map": "+ pretraining, feature-map tokens",
     "expert": "expert (touch)",
     "blind": "best blind constant",
 }
@@ -50,9 +64,10 @@ POLICY_ARGS = [
     "--policy.push_to_hub=false", "--policy.pretrained_backbone_weights=null",
     "--policy.dim_model=128", "--policy.n_heads=4", "--policy.dim_feedforward=256", "--policy.n_encoder_layers=2",
     "--policy.n_decoder_layers=1", "--policy.n_vae_encoder_layers=1", "--policy.latent_dim=16",
-    "--policy.chunk_size=20", "--policy.n_action_steps=10", "--policy.optimizer_lr=1e-4",
-    "--policy.optimizer_lr_backbone=1e-4",
+    "--policy.chunk_size=20", "--policy.optimizer_lr=1e-4", "--policy.optimizer_lr_backbone=1e-4",
 ]  # fmt: skip
+# Training commands: LeRobot's own, or the same with the dataset decoded once into memory.
+TRAINERS = {"lerobot-train": "lerobot.scripts.lerobot_train", "lvtg-train": "lerobot_lvtg.scripts.lvtg_train"}
 
 
 @dataclass
@@ -75,6 +90,16 @@ class ProtocolBudget:
             eval_episodes).
         generate_workers: `lvtg-sim-generate` processes.
         device: Torch device of the policies' training and evaluation ("cpu", "cuda").
+        temporal_ensemble_coeff: ACT's temporal ensembling (a fresh chunk every control step, averaged
+            with the earlier chunks' predictions for this step); None executes `n_action_steps` open loop.
+        n_action_steps: Actions executed per chunk when not ensembling (1 when ensembling).
+        relative_action_joints: `act_lvtg`'s state-relative action dimensions, by name ([] = absolute).
+        trainer: "lvtg-train" (LeRobot's training with the dataset decoded once into memory) or
+            "lerobot-train".
+        curve_points: Checkpoints per policy on the learning curve (evenly spaced; the last is the final
+            policy), each scored offline and closed loop.
+        curve_episodes: Closed-loop episodes of each intermediate checkpoint (the final one gets
+            `eval_episodes`).
     """
 
     demos: int = 20
@@ -91,9 +116,23 @@ class ProtocolBudget:
     blind_tune_episodes: int | None = None
     generate_workers: int = 2
     device: str = "cpu"
+    temporal_ensemble_coeff: float | None = 0.01
+    n_action_steps: int = 1
+    relative_action_joints: list[str] = field(default_factory=lambda: ["gripper"])
+    trainer: str = "lvtg-train"
+    curve_points: int = 1
+    curve_episodes: int = 20
 
     def __post_init__(self):
-        for name, allowed in (("tasks", TASKS), ("variants", VARIANTS)):
+        if self.trainer not in TRAINERS:
+            raise ValueError(f"`trainer` must be one of {list(TRAINERS)}; got {self.trainer!r}.")
+        if self.temporal_ensemble_coeff is not None and self.n_action_steps != 1:
+            raise ValueError("Temporal ensembling executes one action per chunk: set `n_action_steps=1`.")
+        if self.curve_points < 1 or self.train_steps % self.curve_points:
+            raise ValueError(
+                f"`curve_points` must be >= 1 and divide `train_steps` ({self.train_steps}); got {self.curve_points}."
+            )
+        for name, allowed in (("tasks", TASKS), ("variants", (*VARIANTS, *EXTRA_VARIANTS))):
             bad = [v for v in getattr(self, name) if v not in allowed]
             if bad or not getattr(self, name):
                 raise ValueError(
@@ -106,6 +145,8 @@ class ProtocolBudget:
             "eval_episodes",
             "batch_size",
             "pretrain_batch_size",
+            "n_action_steps",
+            "curve_episodes",
         )
         for name in names:
             if getattr(self, name) < 1:
@@ -118,6 +159,16 @@ class ProtocolBudget:
     @property
     def controllers(self) -> tuple[str, ...]:
         return (*self.variants, *BASELINES)
+
+    def policy_args(self) -> list[str]:
+        """The `act_lvtg` arguments shared by every variant: model size, execution, action targets."""
+        ensemble = self.temporal_ensemble_coeff
+        return [
+            *POLICY_ARGS,
+            f"--policy.temporal_ensemble_coeff={'null' if ensemble is None else ensemble}",
+            f"--policy.n_action_steps={self.n_action_steps}",
+            "--policy.relative_action_joints=[" + ",".join(self.relative_action_joints) + "]",
+        ]
 
 
 def run_command(cmd: list[str], log: Path) -> float:
@@ -165,8 +216,12 @@ def run_task_seed(
 
     Returns:
         {"rows": {controller: lvtg-sim-eval metrics without per-episode results}, "offline": {variant:
-        `evaluate_policy_offline` on the held-out demos}, "timings_s": {stage: s}}.
+        `evaluate_policy_offline` on the held-out demos}, "curves": {variant: [{"step", "closed_loop",
+        "offline"} per checkpoint]}, "timings_s": {stage: s}}.
     """
+    from lerobot.common.train_utils import get_step_checkpoint_dir
+    from lerobot.utils.constants import CHECKPOINTS_DIR, LAST_CHECKPOINT_LINK, PRETRAINED_MODEL_DIR
+
     from lerobot_lvtg.policies.act_lvtg.evaluation import evaluate_policy_offline
 
     say = progress or (lambda _msg: None)
@@ -198,34 +253,42 @@ def run_task_seed(
             "--cache_visual_features=true", "--augmentation.visual=false",
             "--wandb.enable=false", "--progress_bar=false", f"--seed={seed}",
         ], log)  # fmt: skip
-        encoder = enc_dir / "checkpoints" / "last" / "pretrained_model"
-    rows, offline = {}, {}
+        encoder = enc_dir / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK / PRETRAINED_MODEL_DIR
+    rows, offline, curves = {}, {}, {}
+    every = budget.train_steps // budget.curve_points
     for variant in budget.variants:
         out = root / f"policy_{variant}"
-        extra = [f"--policy.tactile_encoder_path={encoder}"] if variant == "pretrained" else []
-        say(f"[{task} seed {seed}] lerobot-train act_lvtg tactile_mode={variant}: {budget.train_steps} steps")
-        timings[f"train_{variant}"] = run_command(_py("lerobot.scripts.lerobot_train") + [
-            "--policy.type=act_lvtg", f"--policy.tactile_mode={variant}", f"--policy.device={budget.device}",
-            *POLICY_ARGS, *extra,
+        extra = [f"--policy.tactile_encoder_path={encoder}"] if variant.startswith("pretrained") else []
+        say(f"[{task} seed {seed}] {budget.trainer} act_lvtg {variant}: {budget.train_steps} steps")
+        timings[f"train_{variant}"] = run_command(_py(TRAINERS[budget.trainer]) + [
+            "--policy.type=act_lvtg", *VARIANT_ARGS[variant], f"--policy.device={budget.device}",
+            *budget.policy_args(), *extra,
             f"--dataset.repo_id={repo}", f"--dataset.root={ds}", train_episodes, "--num_workers=0",
             f"--batch_size={budget.batch_size}", f"--steps={budget.train_steps}",
-            f"--save_freq={budget.train_steps}", f"--log_freq={max(1, budget.train_steps // 10)}",
+            f"--save_freq={every}", f"--log_freq={max(1, budget.train_steps // 10)}",
             "--wandb.enable=false", f"--seed={seed}", f"--output_dir={out}",
         ], log)  # fmt: skip
-        checkpoint = out / "checkpoints" / "last" / "pretrained_model"
-        say(
-            f"[{task} seed {seed}] offline action error of {variant} on {budget.heldout_demos} held-out demos"
-        )
-        t0 = time.perf_counter()
-        offline[variant] = evaluate_policy_offline(checkpoint, repo, ds, heldout)
-        timings[f"offline_{variant}"] = time.perf_counter() - t0
-        metrics_file = root / f"eval_{variant}.json"
-        say(f"[{task} seed {seed}] lvtg-sim-eval {variant}: {budget.eval_episodes} episodes")
-        timings[f"eval_{variant}"] = run_command(_py("lerobot_lvtg.scripts.lvtg_sim_eval") + [
-            f"--policy.path={checkpoint}", f"--policy.device={budget.device}",
-            f"--env.task={task}", f"--n_episodes={budget.eval_episodes}", f"--output_path={metrics_file}",
-        ], log)  # fmt: skip
-        rows[variant] = _read_metrics(metrics_file)
+        curves[variant] = []
+        for step in range(every, budget.train_steps + 1, every):
+            final = step == budget.train_steps
+            checkpoint = get_step_checkpoint_dir(out, budget.train_steps, step) / PRETRAINED_MODEL_DIR
+            episodes = budget.eval_episodes if final else budget.curve_episodes
+            say(
+                f"[{task} seed {seed}] {variant} step {step}: offline on {budget.heldout_demos} held-out demos"
+            )
+            t0 = time.perf_counter()
+            offline_step = evaluate_policy_offline(checkpoint, repo, ds, heldout)
+            timings[f"offline_{variant}_{step}"] = time.perf_counter() - t0
+            metrics_file = root / f"eval_{variant}_{step}.json"
+            say(f"[{task} seed {seed}] {variant} step {step}: lvtg-sim-eval, {episodes} episodes")
+            timings[f"eval_{variant}_{step}"] = run_command(_py("lerobot_lvtg.scripts.lvtg_sim_eval") + [
+                f"--policy.path={checkpoint}", f"--policy.device={budget.device}",
+                f"--env.task={task}", f"--n_episodes={episodes}", f"--output_path={metrics_file}",
+            ], log)  # fmt: skip
+            closed_loop = _read_metrics(metrics_file)
+            curves[variant].append({"step": step, "closed_loop": closed_loop, "offline": offline_step})
+        rows[variant] = curves[variant][-1]["closed_loop"]
+        offline[variant] = curves[variant][-1]["offline"]
     tune = budget.blind_tune_episodes or max(10, budget.eval_episodes)
     for controller in BASELINES:
         metrics_file = root / f"eval_{controller}.json"
@@ -235,7 +298,7 @@ def run_task_seed(
             f"--blind_tune_episodes={tune}", f"--output_path={metrics_file}",
         ], log)  # fmt: skip
         rows[controller] = _read_metrics(metrics_file)
-    return {"rows": rows, "offline": offline, "timings_s": timings}
+    return {"rows": rows, "offline": offline, "curves": curves, "timings_s": timings}
 
 
 def run_protocol(
@@ -261,19 +324,32 @@ def _nanmean(values: list[float]) -> float:
     return float(np.mean(finite)) if finite else math.nan
 
 
+def pooled_completion(rows: list[dict]) -> dict:
+    """Completion over every episode of `rows` (lvtg-sim-eval metrics), with its Wilson 95 % interval."""
+    from lerobot_lvtg.scripts.lvtg_sim_eval import wilson_interval
+
+    n = sum(int(r["episodes"]) for r in rows)
+    successes = sum(round(float(r["completion_rate"]) * int(r["episodes"])) for r in rows)
+    lo, hi = wilson_interval(successes, n)
+    return {"successes": successes, "episodes": n, "rate": successes / n if n else math.nan, "ci95": [lo, hi]}
+
+
 def summarize(
     results: dict, tasks: list[str], controllers: tuple[str, ...] = (*VARIANTS, *BASELINES)
 ) -> tuple[dict, str]:
     """Per task and the average over tasks: {task: {controller: {metric: aggregate}}} and a markdown table.
 
-    The average row averages the tasks within each seed first, then aggregates over seeds.
+    The average row averages the tasks within each seed first, then aggregates over seeds. Completion
+    also gets the Wilson 95 % interval of all its episodes pooled (over seeds, and tasks for the average).
     """
     summary = {}
-    lines = ["| task | controller | completion | duration (s) | slips | damage | efficiency |",
+    lines = ["| task | controller | completion [95 % CI] | duration (s) | slips | damage | efficiency |",
              "|---|---|---|---|---|---|---|"]  # fmt: skip
     for task in [*tasks, "average"]:
         summary[task] = {}
         for c in controllers:
+            task_list = tasks if task == "average" else [task]
+            all_rows = [results[t][s]["rows"][c] for t in task_list for s in results[t]]
             if task == "average":
                 per_seed = [
                     {m: _nanmean([results[t][s]["rows"][c][m] for t in tasks]) for m in METRICS}
@@ -282,14 +358,19 @@ def summarize(
             else:
                 per_seed = [results[task][s]["rows"][c] for s in results[task]]
             summary[task][c] = {m: aggregate([float(r[m]) for r in per_seed]) for m in METRICS}
+            pooled = pooled_completion(all_rows)
+            summary[task][c]["completion_pooled"] = pooled
             cells = []
             for m in METRICS:
                 a = summary[task][c][m]
-                cells.append(
+                cell = (
                     "-"
                     if a["n"] == 0
                     else (f"{a['mean']:.2f} ± {a['std']:.2f}" if a["n"] > 1 else f"{a['mean']:.2f}")
                 )
+                if m == "completion_rate":
+                    cell += " [{:.2f}, {:.2f}]".format(*pooled["ci95"])
+                cells.append(cell)
             lines.append(f"| {task} | {CONTROLLER_NAMES[c]} | " + " | ".join(cells) + " |")
     return summary, "\n".join(lines)
 
@@ -339,3 +420,68 @@ def protocol_tables(results: dict, budget: ProtocolBudget) -> tuple[dict, dict, 
         f"(mean |a - a_hat| over the predicted chunk, metres):\n\n{offline_table}"
     )
     return summary, offline_summary, text
+
+
+def learning_curve_table(results: dict, budget: ProtocolBudget) -> str:
+    """Markdown: per task, seed, variant and checkpoint, closed-loop completion and held-out gripper error."""
+    lines = [
+        "| task | seed | controller | step | completion [95 % CI] | episodes | gripper MAE (mm) | "
+        "gripper MAE, touch shuffled (mm) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for task in budget.tasks:
+        for seed, result in results[task].items():
+            for variant, points in result.get("curves", {}).items():
+                for p in points:
+                    pooled = pooled_completion([p["closed_loop"]])
+                    mae = p["offline"]["action_mae_per_dim"][-1] * 1000
+                    shuffled = p["offline"]["action_mae_per_dim_touch_shuffled"]
+                    cell = "-" if shuffled is None else f"{shuffled[-1] * 1000:.3f}"
+                    lines.append(
+                        f"| {task} | {seed} | {CONTROLLER_NAMES[variant]} | {p['step']} | "
+                        f"{pooled['rate']:.2f} [{pooled['ci95'][0]:.2f}, {pooled['ci95'][1]:.2f}] | "
+                        f"{pooled['episodes']} | {mae:.3f} | {cell} |"
+                    )
+    return "\n".join(lines)
+
+
+def plot_learning_curves(results: dict, budget: ProtocolBudget) -> bytes:
+    """PNG bytes: per task, closed-loop completion (Wilson 95 % bars) and held-out gripper error against
+    training steps, one line per variant (first seed), with the expert and blind levels."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, len(budget.tasks), figsize=(5 * len(budget.tasks), 7), squeeze=False)
+    for col, task in enumerate(budget.tasks):
+        seed, result = next(iter(results[task].items()))
+        ax_cl, ax_off = axes[0, col], axes[1, col]
+        for variant, points in result.get("curves", {}).items():
+            steps = [p["step"] for p in points]
+            pooled = [pooled_completion([p["closed_loop"]]) for p in points]
+            rate = np.array([p["rate"] for p in pooled])
+            lo = rate - np.array([p["ci95"][0] for p in pooled])
+            hi = np.array([p["ci95"][1] for p in pooled]) - rate
+            ax_cl.errorbar(steps, rate, yerr=[lo, hi], marker="o", capsize=3, label=CONTROLLER_NAMES[variant])
+            mae = [p["offline"]["action_mae_per_dim"][-1] * 1000 for p in points]
+            ax_off.plot(steps, mae, marker="o", label=CONTROLLER_NAMES[variant])
+        for baseline, style in (("expert", "--"), ("blind", ":")):
+            if baseline in result["rows"]:
+                ax_cl.axhline(result["rows"][baseline]["completion_rate"], color="grey", linestyle=style,
+                              label=CONTROLLER_NAMES[baseline])  # fmt: skip
+        ax_cl.set_title(f"{task} (seed {seed}): closed-loop completion")
+        ax_cl.set_ylim(-0.02, 1.02)
+        ax_off.set_title(f"{task}: held-out gripper error")
+        ax_off.set_ylabel("MAE (mm)")
+        for ax in (ax_cl, ax_off):
+            ax.set_xlabel("training step")
+            ax.grid(alpha=0.3)
+        ax_cl.legend(fontsize=8)
+    fig.tight_layout()
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=100)
+    plt.close(fig)
+    return buffer.getvalue()

@@ -29,10 +29,16 @@ class EpisodeResult:
         return self.steps / SIM_FPS
 
 
-def make_controller(env: LVTGSimEnv, controller: str, seed: int, blind_value: float | None = None):
+def make_controller(
+    env: LVTGSimEnv,
+    controller: str,
+    seed: int,
+    blind_value: float | None = None,
+    touch_refresh_steps: int = 1,
+):
     rng = np.random.default_rng([seed, 7])
     if controller == "expert":
-        return make_expert(env.sim_task, rng)
+        return make_expert(env.sim_task, rng, touch_refresh_steps)
     if controller == "blind":
         if blind_value is None:
             raise ValueError("the blind controller needs `blind_value` (see `tune_blind`)")
@@ -41,14 +47,16 @@ def make_controller(env: LVTGSimEnv, controller: str, seed: int, blind_value: fl
 
 
 def run_episode(env: LVTGSimEnv, controller: str, seed: int, blind_value: float | None = None,
-                record: bool = False) -> tuple[EpisodeResult, dict | None]:  # fmt: skip
+                record: bool = False, touch_refresh_steps: int = 1) -> tuple[EpisodeResult, dict | None]:  # fmt: skip
     """Run one scripted episode; with `record`, also return the frames (observation before each action).
+
+    `touch_refresh_steps` > 1 runs the expert with stale touch (`lerobot_lvtg.sim.experts.StaleTouch`).
 
     Returns:
         The result, and (if `record`) `{"agent_pos": (T, 4), "action": (T, 4), "pixels": {cam: (T, H, W, 3)}}`.
     """
     obs, info = env.reset(seed=seed)
-    ctl = make_controller(env, controller, seed, blind_value)
+    ctl = make_controller(env, controller, seed, blind_value, touch_refresh_steps)
     ctl.reset()
     states, actions, pixels = [], [], []
     while True:
@@ -72,11 +80,16 @@ def run_episode(env: LVTGSimEnv, controller: str, seed: int, blind_value: float 
     return result, frames
 
 
-def run_episodes(task: str, controller: str, seeds, blind_value: float | None = None) -> list[EpisodeResult]:
+def run_episodes(
+    task: str, controller: str, seeds, blind_value: float | None = None, touch_refresh_steps: int = 1
+) -> list[EpisodeResult]:
     """Outcomes of a controller over seeds, without rendering (state-only env: fast)."""
     env = LVTGSimEnv(task, obs_type="agent_pos")
     try:
-        return [run_episode(env, controller, int(s), blind_value)[0] for s in seeds]
+        return [
+            run_episode(env, controller, int(s), blind_value, touch_refresh_steps=touch_refresh_steps)[0]
+            for s in seeds
+        ]
     finally:
         env.close()
 

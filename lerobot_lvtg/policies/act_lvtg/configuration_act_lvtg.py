@@ -6,7 +6,7 @@ Only the `tactile_*` fields are new; every other field is `ACTConfig`'s
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from lerobot.configs import FeatureType, PreTrainedConfig
@@ -71,6 +71,13 @@ class ACTLVTGConfig(ACTConfig):
             success rate with and without to measure how much the policy relies on touch.
         input_image_size: (height, width) that every camera, RGB and tactile, must have, e.g. [480, 640] for
             the paper's configs; None accepts any size.
+        relative_action_joints: Action dimensions, by name (a name that equals or contains an entry, case
+            insensitive, e.g. ["gripper"]), predicted as offsets from the state at the chunk's start and
+            standardised per chunk step; the policy converts them back, so the robot still receives
+            absolute targets. Empty (default, the paper's): every target absolute. Action dimension i is
+            taken relative to state dimension i. See `relative_actions.py`.
+        action_feature_names: Names of the action dimensions, filled in from the dataset by LeRobot's
+            `make_policy`; leave it unset.
     """
 
     # Tactile branch.
@@ -94,6 +101,9 @@ class ACTLVTGConfig(ACTConfig):
     # Evaluation.
     tactile_diagnostic: str = "none"
     input_image_size: list[int] | None = None
+    # Action targets.
+    relative_action_joints: list[str] = field(default_factory=list)
+    action_feature_names: list[str] | None = None
 
     def __post_init__(self):
         super().__post_init__()

@@ -28,10 +28,12 @@ import contextvars
 import copy
 import logging
 from collections.abc import Iterator
+from typing import Any
 
 import einops
 import torch
 import torchvision
+from lerobot.configs.types import NormalizationMode
 from lerobot.policies.act.modeling_act import (
     ACT,
     ACTPolicy,
@@ -39,12 +41,19 @@ from lerobot.policies.act.modeling_act import (
     ACTTemporalEnsembler,
 )
 from lerobot.policies.pretrained import PreTrainedPolicy
-from lerobot.utils.constants import OBS_STATE
+from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor, nn
 from torchvision.models._utils import IntermediateLayerGetter
 from torchvision.ops.misc import FrozenBatchNorm2d
 
 from lerobot_lvtg.policies.act_lvtg.configuration_act_lvtg import ACTLVTGConfig
+from lerobot_lvtg.policies.act_lvtg.relative_actions import (
+    RelativeActionCodec,
+    check_state_alignment,
+    offset_statistics,
+    read_episode_columns,
+    resolve_relative_dims,
+)
 from lerobot_lvtg.policies.act_lvtg.steps_act_lvtg import raw_input_key
 
 logger = logging.getLogger(__name__)
@@ -376,15 +385,70 @@ class ACTLVTGPolicy(ACTPolicy):
     config_class = ACTLVTGConfig
     name = "act_lvtg"
 
-    def __init__(self, config: ACTLVTGConfig, **kwargs):
+    def __init__(
+        self,
+        config: ACTLVTGConfig,
+        dataset_stats: dict[str, dict[str, Tensor]] | None = None,
+        dataset_meta: Any | None = None,
+        **kwargs,
+    ):
         # ACTPolicy.__init__ would build a plain ACT first; these are its lines with our model instead.
         PreTrainedPolicy.__init__(self, config)
         config.validate_features()
         self.config = config
         self.model = ACTLVTG(config)
+        self.relative_actions = self._make_relative_action_codec(dataset_stats, dataset_meta)
         if config.temporal_ensemble_coeff is not None:
             self.temporal_ensembler = ACTTemporalEnsembler(config.temporal_ensemble_coeff, config.chunk_size)
         self.reset()
+
+    def _make_relative_action_codec(self, dataset_stats, dataset_meta) -> RelativeActionCodec | None:
+        """The codec of `relative_action_joints`, with statistics from the dataset when built from scratch
+        (from a checkpoint they are buffers in `model.safetensors`)."""
+        config = self.config
+        action_dim = config.action_feature.shape[0]
+        dims = resolve_relative_dims(config.relative_action_joints, config.action_feature_names, action_dim)
+        if not dims:
+            return None
+        if config.robot_state_feature is None:
+            raise ValueError(f"`relative_action_joints` needs {OBS_STATE!r} among the inputs.")
+        codec = RelativeActionCodec(dims, config.chunk_size)
+        if _FROM_CHECKPOINT.get() or config.pretrained_path is not None:
+            return codec
+        meta = dataset_meta if dataset_meta is not None else getattr(config, "_runtime_dataset_meta", None)
+        if meta is None or dataset_stats is None:
+            raise ValueError(
+                "`relative_action_joints` needs the training dataset (its statistics and episodes) when a "
+                "policy is built from scratch; build it with LeRobot's `make_policy(cfg, ds_meta=...)`."
+            )
+        state_names = (meta.features.get(OBS_STATE) or {}).get("names")
+        check_state_alignment(dims, config.action_feature_names, state_names)
+        states, actions = read_episode_columns(meta.root, OBS_STATE, ACTION)
+        mean, std = offset_statistics(states, actions, dims, config.chunk_size)
+        codec.set_statistics(
+            dataset_stats.get(ACTION),
+            dataset_stats.get(OBS_STATE),
+            config.normalization_mapping.get("ACTION", NormalizationMode.IDENTITY),
+            config.normalization_mapping.get("STATE", NormalizationMode.IDENTITY),
+            mean,
+            std,
+        )
+        return codec
+
+    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+        """ACT's loss, on state-relative targets for the `relative_action_joints` dimensions."""
+        if self.relative_actions is not None and ACTION in batch:
+            batch = dict(batch, **{ACTION: self.relative_actions.encode(batch[ACTION], batch[OBS_STATE])})
+        return super().forward(batch)
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor]) -> Tensor:
+        """ACT's chunk, converted back to absolute targets with this chunk's own anchor state (before ACT's
+        action queue or temporal ensembler sees it)."""
+        actions = super().predict_action_chunk(batch)
+        if self.relative_actions is not None:
+            actions = self.relative_actions.decode(actions, batch[OBS_STATE])
+        return actions
 
     @classmethod
     def from_pretrained(cls, pretrained_name_or_path, *args, **kwargs):

@@ -1,0 +1,210 @@
+"""State-relative action targets for `act_lvtg`: some action dimensions predicted as offsets from the state.
+
+Why: with absolute targets normalised by the dataset's spread, the decisions touch must drive are tiny. On
+the simulated fragile grasp the expert closes 0.15 mm per step near contact, 0.03 of the gripper target's
+standard deviation (5.6 mm); the same step is 0.55 of the spread of `action[t] - state[t]`. Predicting
+`action[t + k] - state[t]`, standardised per chunk step k ("horizon-wise" statistics: the spread grows
+with k), gives the network that resolution and makes "hold the current grip" the easy output (zero).
+
+The conversion lives inside the policy, not in processor steps, for one reason: every action of a chunk
+is relative to the state at the chunk's *start*. LeRobot's `RelativeActionsProcessorStep` /
+`AbsoluteActionsProcessorStep` pair adds the most recent state in the postprocessor, which is the anchor
+only for the first action of a chunk; with an action queue or temporal ensembling the later actions
+would be shifted by the motion since. Here each predicted chunk is converted back to absolute
+(normalised) targets with its own anchor before ACT's queue or ensembler sees it, so the policy's
+outputs, and its postprocessor, are exactly those of an absolute-target ACT.
+
+All conversions happen in the normaliser's units: the preprocessor hands the policy normalised state and
+actions, so the codec carries the affine maps of the normaliser for the converted dimensions and the
+horizon-wise statistics of the offsets, as buffers saved in `model.safetensors`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from lerobot.configs.types import NormalizationMode
+from torch import Tensor, nn
+
+# The normaliser's epsilon (`NormalizerProcessorStep.eps`): MEAN_STD divides by std + eps.
+NORMALIZER_EPS = 1e-8
+# Floor of an offset's spread, in action units: a dimension that never moves at some chunk step would
+# otherwise divide by zero.
+MIN_OFFSET_STD = 1e-6
+
+
+def resolve_relative_dims(tokens: list[str], action_names: list[str] | None, action_dim: int) -> list[int]:
+    """Indices of the action dimensions whose name equals or contains one of `tokens` (case-insensitive).
+
+    Raises:
+        ValueError: names are unknown, or a token matches no action dimension (the message lists them).
+    """
+    if not tokens:
+        return []
+    if action_names is None or len(action_names) != action_dim:
+        raise ValueError(
+            f"`relative_action_joints={tokens}` selects action dimensions by name, but the dataset's "
+            f"action feature has no names for its {action_dim} dimensions (meta/info.json `names`)."
+        )
+    names = [str(n).lower() for n in action_names]
+    dims = []
+    for token in tokens:
+        hits = [i for i, n in enumerate(names) if token.lower() == n or token.lower() in n]
+        if not hits:
+            raise ValueError(
+                f"`relative_action_joints` entry {token!r} matches no action dimension; names: {action_names}."
+            )
+        dims.extend(hits)
+    return sorted(set(dims))
+
+
+def check_state_alignment(dims: list[int], action_names: list[str], state_names: list[str] | None) -> None:
+    """The offset of action dimension i is taken from state dimension i: their names must agree."""
+    if state_names is None:
+        return
+    for i in dims:
+        if i >= len(state_names) or str(state_names[i]) != str(action_names[i]):
+            got = state_names[i] if i < len(state_names) else "<missing>"
+            raise ValueError(
+                f"Relative action dimension {i} ({action_names[i]!r}) is taken relative to state dimension {i}, "
+                f"which is {got!r}; reorder the state so that it matches the action, or make it absolute."
+            )
+
+
+def offset_statistics(
+    states: list[np.ndarray], actions: list[np.ndarray], dims: list[int], horizon: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and std (horizon, len(dims)) of action[t + k, d] - state[t, d] over every episode and valid t.
+
+    Pairs that run past an episode's end are left out: LeRobot pads them and ACT masks their loss.
+    """
+    sums = np.zeros((horizon, len(dims)))
+    squares = np.zeros((horizon, len(dims)))
+    counts = np.zeros((horizon, 1))
+    for state, action in zip(states, actions, strict=True):
+        s = state[:, dims].astype(np.float64)
+        a = action[:, dims].astype(np.float64)
+        for k in range(min(horizon, len(a))):
+            diff = a[k:] - s[: len(a) - k]
+            sums[k] += diff.sum(0)
+            squares[k] += (diff**2).sum(0)
+            counts[k] += len(diff)
+    if np.any(counts == 0):
+        raise ValueError(f"Every episode is shorter than the chunk ({horizon} steps): no offset statistics.")
+    mean = sums / counts
+    std = np.sqrt(np.maximum(squares / counts - mean**2, 0.0))
+    return mean, std
+
+
+def read_episode_columns(root: str | Path, state_key: str, action_key: str) -> tuple[list, list]:
+    """State and action arrays per episode from a LeRobot v3 dataset's parquet files (no images read)."""
+    import pyarrow.parquet as pq
+
+    files = sorted((Path(root) / "data").glob("*/*.parquet"))
+    if not files:
+        raise FileNotFoundError(f"No parquet data files under {Path(root) / 'data'}.")
+    by_episode: dict[int, list] = {}
+    for f in files:
+        table = pq.read_table(f, columns=["episode_index", "frame_index", state_key, action_key])
+        ep = table.column("episode_index").to_numpy()
+        frame = table.column("frame_index").to_numpy()
+        state = np.stack(table.column(state_key).to_numpy(zero_copy_only=False))
+        action = np.stack(table.column(action_key).to_numpy(zero_copy_only=False))
+        for e in np.unique(ep):
+            m = ep == e
+            by_episode.setdefault(int(e), []).append((frame[m], state[m], action[m]))
+    states, actions = [], []
+    for e in sorted(by_episode):
+        frame = np.concatenate([p[0] for p in by_episode[e]])
+        order = np.argsort(frame, kind="stable")
+        states.append(np.concatenate([p[1] for p in by_episode[e]])[order])
+        actions.append(np.concatenate([p[2] for p in by_episode[e]])[order])
+    return states, actions
+
+
+def _affine(stats: dict | None, mode: NormalizationMode, dims: list[int], what: str) -> tuple[Tensor, Tensor]:
+    """(scale, offset) such that the normaliser computes normalised = (raw - offset) / scale."""
+    n = len(dims)
+    if mode is NormalizationMode.IDENTITY:
+        return torch.ones(n), torch.zeros(n)
+    if stats is None:
+        raise ValueError(f"Relative actions need the dataset statistics of {what!r}.")
+
+    def get(name: str) -> Tensor:
+        if name not in stats:
+            raise ValueError(f"Relative actions with {mode.value} normalisation need {what!r} stat {name!r}.")
+        return torch.as_tensor(np.asarray(stats[name], dtype=np.float64)).reshape(-1)[dims]
+
+    if mode is NormalizationMode.MEAN_STD:
+        return (get("std") + NORMALIZER_EPS).float(), get("mean").float()
+    if mode is NormalizationMode.MIN_MAX:
+        lo, hi = get("min"), get("max")
+        denom = torch.where(hi - lo == 0, torch.full_like(lo, NORMALIZER_EPS), hi - lo)
+        return (denom / 2).float(), (lo + denom / 2).float()
+    raise ValueError(
+        f"Relative actions support MEAN_STD, MIN_MAX and IDENTITY normalisation of {what!r}, got {mode.value}."
+    )
+
+
+class RelativeActionCodec(nn.Module):
+    """Converts normalised absolute action chunks to standardised state-relative ones and back.
+
+    For each converted dimension d and chunk step k, with the normaliser's affine maps raw = n * s + o:
+        encode: r[k] = ((a_n[k] * s_a + o_a) - (q_n * s_q + o_q) - mean[k]) / std[k]
+        decode: a_n[k] = ((r[k] * std[k] + mean[k]) + (q_n * s_q + o_q) - o_a) / s_a
+    where q_n is the normalised state at the chunk's start. Other dimensions pass through unchanged.
+    """
+
+    def __init__(self, dims: list[int], horizon: int):
+        super().__init__()
+        n = len(dims)
+        self.register_buffer("dims", torch.tensor(dims, dtype=torch.long))
+        self.register_buffer("action_scale", torch.ones(n))
+        self.register_buffer("action_offset", torch.zeros(n))
+        self.register_buffer("state_scale", torch.ones(n))
+        self.register_buffer("state_offset", torch.zeros(n))
+        self.register_buffer("offset_mean", torch.zeros(horizon, n))
+        self.register_buffer("offset_std", torch.ones(horizon, n))
+
+    def set_statistics(
+        self,
+        action_stats: dict,
+        state_stats: dict,
+        action_mode: NormalizationMode,
+        state_mode: NormalizationMode,
+        offset_mean: np.ndarray,
+        offset_std: np.ndarray,
+    ) -> None:
+        dims = self.dims.tolist()
+        for prefix, stats, mode, what in (
+            ("action", action_stats, action_mode, "action"),
+            ("state", state_stats, state_mode, "observation.state"),
+        ):
+            scale, offset = _affine(stats, mode, dims, what)
+            getattr(self, f"{prefix}_scale").copy_(scale)
+            getattr(self, f"{prefix}_offset").copy_(offset)
+        self.offset_mean.copy_(torch.as_tensor(offset_mean, dtype=torch.float32))
+        self.offset_std.copy_(torch.as_tensor(np.maximum(offset_std, MIN_OFFSET_STD), dtype=torch.float32))
+
+    def _anchor(self, state_n: Tensor) -> Tensor:  # (B, n) raw state of the converted dims
+        return state_n[:, self.dims] * self.state_scale + self.state_offset
+
+    def encode(self, actions_n: Tensor, state_n: Tensor) -> Tensor:
+        """(B, T, A) normalised absolute actions -> the same with the converted dims relative."""
+        horizon = actions_n.shape[1]
+        raw = actions_n[..., self.dims] * self.action_scale + self.action_offset
+        rel = (raw - self._anchor(state_n)[:, None] - self.offset_mean[:horizon]) / self.offset_std[:horizon]
+        out = actions_n.clone()
+        out[..., self.dims] = rel.to(out.dtype)
+        return out
+
+    def decode(self, relative: Tensor, state_n: Tensor) -> Tensor:
+        """Inverse of `encode`: model outputs (B, T, A) -> normalised absolute actions."""
+        horizon = relative.shape[1]
+        raw = relative[..., self.dims] * self.offset_std[:horizon] + self.offset_mean[:horizon]
+        raw = raw + self._anchor(state_n)[:, None]
+        out = relative.clone()
+        out[..., self.dims] = ((raw - self.action_offset) / self.action_scale).to(out.dtype)
+        return out
