@@ -42,6 +42,7 @@ from lerobot_lvtg.tactile.calibration import (
 from lerobot_lvtg.tactile.intrinsics import CheckerboardSpec, calibrate_fisheye
 from lerobot_lvtg.tactile.io import iter_frames, read_image_rgb
 from lerobot_lvtg.tactile.rectify import TactileRectifier, raw_to_undistorted, roi_transform
+from lerobot_lvtg.utils.errors import call_command
 from lerobot_lvtg.utils.io import write_png_atomic
 
 logger = logging.getLogger(__name__)
@@ -315,13 +316,10 @@ def main(argv: list[str] | None = None) -> int:
     saved = sys.argv
     sys.argv = [f"lvtg-calibrate {command}", *rest]  # parser.wrap reads sys.argv
     try:
-        SUBCOMMANDS[command]()
-    except CalibrationError as e:
-        logger.error(f"lvtg-calibrate {command}: {e}")
-        return 1
+        # Bad input (a `CalibrationError`, a rejected option) ends in one line and exit status 2.
+        return call_command(SUBCOMMANDS[command], f"lvtg-calibrate {command}")
     finally:
         sys.argv = saved
-    return 0
 
 
 if __name__ == "__main__":

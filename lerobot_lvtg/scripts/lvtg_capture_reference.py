@@ -23,6 +23,7 @@ from lerobot.utils.utils import init_logging
 
 from lerobot_lvtg.cameras.lvtg.camera_lvtg import LVTGCamera
 from lerobot_lvtg.cameras.lvtg.configuration_lvtg import LVTGCameraConfig
+from lerobot_lvtg.utils.errors import command
 
 
 @dataclass
@@ -65,6 +66,7 @@ def capture_reference_cli(cfg: CaptureReferenceConfig) -> Path:
     return capture_reference(cfg)
 
 
+@command("lvtg-capture-reference")
 def main() -> None:
     init_logging()
     capture_reference_cli()

@@ -25,8 +25,9 @@ from lerobot.configs import parser
 from lerobot.utils.constants import HF_LEROBOT_HOME
 from lerobot.utils.utils import init_logging
 
-from lerobot_lvtg.tactile.calibration import CalibrationError, TactileCalibration
+from lerobot_lvtg.tactile.calibration import TactileCalibration
 from lerobot_lvtg.tactile.convert import convert_dataset
+from lerobot_lvtg.utils.errors import call_command
 
 logger = logging.getLogger(__name__)
 
@@ -66,13 +67,9 @@ def convert(cfg: ConvertDatasetConfig) -> Path:
 
 
 def main() -> int:
+    """Console entry point `lvtg-convert-dataset`; returns the exit status (2 for bad input)."""
     init_logging()
-    try:
-        convert()
-    except (CalibrationError, FileExistsError) as e:
-        logger.error(f"lvtg-convert-dataset: {e}")
-        return 1
-    return 0
+    return call_command(convert, "lvtg-convert-dataset")
 
 
 if __name__ == "__main__":

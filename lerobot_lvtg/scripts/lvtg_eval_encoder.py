@@ -31,6 +31,7 @@ from lerobot_lvtg.encoder.data import check_dataset_features, episode_rows, make
 from lerobot_lvtg.encoder.evaluation import RetrievalEvalConfig, evaluate_encoder, format_table
 from lerobot_lvtg.encoder.modeling_lvtg_encoder import LVTGEncoder
 from lerobot_lvtg.encoder.training import SPLIT_FILE
+from lerobot_lvtg.utils.errors import command
 
 
 @dataclass
@@ -116,6 +117,7 @@ def eval_encoder(cfg: EvalEncoderConfig) -> dict:
     return results
 
 
+@command("lvtg-eval-encoder")
 def main():
     init_logging()
     eval_encoder()

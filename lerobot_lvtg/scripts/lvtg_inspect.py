@@ -26,6 +26,7 @@ from lerobot_lvtg.data_import.inspect import (
     contact_sheet,
     inspect_dataset,
 )
+from lerobot_lvtg.utils.errors import command
 from lerobot_lvtg.utils.io import write_json_atomic, write_png_atomic
 
 
@@ -90,6 +91,7 @@ def inspect_tactile(cfg: InspectConfig):
     return summary
 
 
+@command("lvtg-inspect")
 def main():
     """Console entry point `lvtg-inspect`."""
     init_logging()

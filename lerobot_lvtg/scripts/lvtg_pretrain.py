@@ -34,6 +34,7 @@ from lerobot.configs import parser
 from lerobot.utils.utils import init_logging
 
 from lerobot_lvtg.encoder.training import LVTGPretrainConfig, pretrain
+from lerobot_lvtg.utils.errors import command
 
 
 @parser.wrap()
@@ -45,6 +46,7 @@ def pretrain_cli(cfg: LVTGPretrainConfig):
     return result
 
 
+@command("lvtg-pretrain")
 def main():
     init_logging()
     pretrain_cli()

@@ -42,6 +42,7 @@ from lerobot.utils.import_utils import register_third_party_plugins
 
 import lerobot_lvtg  # noqa: F401  (registers the `lvtg` camera and the robots)
 from lerobot_lvtg.cameras.lvtg.recording import record_with_lvtg
+from lerobot_lvtg.utils.errors import command
 
 
 @dataclass
@@ -59,6 +60,7 @@ def lvtg_record(cfg: LVTGRecordConfig) -> LeRobotDataset:
     return record_with_lvtg(record_cfg, tactile_video=cfg.tactile_video)
 
 
+@command("lvtg-record")
 def main() -> None:
     register_third_party_plugins()  # other plugins (e.g. an arm's) as lerobot-record does
     lvtg_record()

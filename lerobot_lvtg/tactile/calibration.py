@@ -37,6 +37,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from lerobot_lvtg.utils.errors import UsageError
 from lerobot_lvtg.utils.io import write_json_atomic, write_png_atomic
 
 CALIBRATION_FORMAT = "lvtg_tactile_calibration"
@@ -46,8 +47,11 @@ DISTORTION_MODELS = ("fisheye", "none")
 DEFAULT_GAIN = 3.0  # 9DTact scales its difference channels by 3.
 
 
-class CalibrationError(ValueError):
-    """A tactile calibration (file, field or frame) is invalid; the message names the problem."""
+class CalibrationError(UsageError):
+    """A tactile calibration (file, field or frame) is invalid; the message names the problem.
+
+    A `UsageError` (so a `ValueError`): the commands report it in one line with exit status 2.
+    """
 
 
 def _as_float_array(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:

@@ -95,10 +95,17 @@ def usage_reason(exc: BaseException) -> str | None:
             return one_line(str(e))
     if not _is_draccus_error(chain[0]):
         return None
-    # draccus wraps the config's own error (`Couldn't instantiate class X`): the innermost one is the reason.
-    for e in reversed(chain):
-        if not _is_draccus_error(e) and isinstance(e, (TypeError, ValueError)) and str(e):
-            return one_line(f"{type(e).__name__}: {e}" if type(e) is TypeError else str(e))
+    # draccus wraps the config's own error ("Couldn't instantiate class X"): the innermost error is the reason,
+    # unless draccus itself failed to decode a value ("`n`: Couldn't parse 'abc' into an int" names the field
+    # where the `int('abc')` error below it does not).
+    for depth in range(len(chain) - 1, -1, -1):
+        e = chain[depth]
+        if _is_draccus_error(e) or not isinstance(e, (TypeError, ValueError)) or not str(e):
+            continue
+        wrapper = chain[depth - 1] if depth else None
+        if wrapper is not None and getattr(wrapper, "key_path", None):
+            return one_line(str(wrapper))
+        return one_line(f"{type(e).__name__}: {e}" if type(e) is TypeError else str(e))
     return one_line(str(chain[-1]) or str(chain[0]))
 
 
@@ -111,6 +118,13 @@ def error_line(command: str, exc: BaseException) -> tuple[str, int]:
         return f"{command}: error: {reason}", USAGE_EXIT_CODE
     hint = "" if debug_enabled() else f" (set {DEBUG_ENV}=1 for the traceback)"
     return f"{command}: error: {type(exc).__name__}: {one_line(str(exc))}{hint}", ERROR_EXIT_CODE
+
+
+def _never_raised_error() -> type[Exception]:
+    class _NeverRaisedError(Exception):
+        """Stands in for an exception type in an `except` clause so that the clause never matches."""
+
+    return _NeverRaisedError
 
 
 @contextlib.contextmanager
@@ -126,14 +140,11 @@ def _draccus_errors_propagate() -> Iterator[None]:
         yield
         return
 
-    class _NeverRaisedError(Exception):
-        pass
-
     saved = getattr(lerobot_parser, "DecodingError", None)
     if saved is None:
         yield
         return
-    lerobot_parser.DecodingError = _NeverRaisedError
+    lerobot_parser.DecodingError = _never_raised_error()
     try:
         yield
     finally:
@@ -195,3 +206,60 @@ def command(name: str) -> Callable[[Callable[[], Any]], Callable[[], None]]:
         return entry_point
 
     return decorate
+
+
+def _raised_in_lvtg(exc: BaseException) -> bool:
+    """Whether some exception of the chain was raised from code of this package."""
+    package = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    for e in _chain(exc):
+        tb = e.__traceback__
+        while tb is not None:
+            if os.path.abspath(tb.tb_frame.f_code.co_filename).startswith(package + os.sep):
+                return True
+            tb = tb.tb_next
+    return False
+
+
+def install_lerobot_cli_excepthook() -> bool:
+    """In a stock LeRobot command (`lerobot-train`, ...), report this plugin's argument errors like `lvtg-*`.
+
+    `lerobot-train --policy.type=act_lvtg --policy.tactile_mode=rawr` raises the config's `ValueError` inside
+    draccus, which LeRobot does not catch: the traceback ends in draccus' "Couldn't instantiate class ...".
+    This hook, for such an uncaught usage error raised from this package's code (a config's
+    `__post_init__`), prints `<command>: error: <reason>` as the last line (the traceback first only with
+    `LVTG_DEBUG=1`) and exits with status 2. Every other exception goes to the previous hook unchanged.
+    Installed only when the program is a LeRobot console command (`lerobot-*`, `lerobot_*.py`); returns
+    whether it was installed.
+    """
+    name = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else ""
+    if not name.startswith(("lerobot-", "lerobot_")) or getattr(sys.excepthook, "lvtg_hook", False):
+        return False
+    try:
+        import lerobot.configs.parser as lerobot_parser
+        from draccus.utils import DecodingError
+    except ImportError:  # pragma: no cover - LeRobot is a dependency
+        return False
+    previous = sys.excepthook
+    # `parser.wrap` catches draccus' DecodingError (which wraps a config's error in a Union field such as
+    # `policy`) and exits with its own message: let it reach the hook, which words LeRobot's errors as before.
+    lerobot_parser.DecodingError = _never_raised_error()
+
+    def hook(exc_type, exc, tb):
+        reason = usage_reason(exc) if isinstance(exc, Exception) else None
+        if reason is not None and _raised_in_lvtg(exc):
+            if debug_enabled():
+                previous(exc_type, exc, tb)
+            line, code = f"{os.path.splitext(name)[0]}: error: {reason}", USAGE_EXIT_CODE
+        elif isinstance(exc, DecodingError):
+            line, code = f"error: {exc}", 1  # what `parser.wrap` prints for it
+        else:
+            previous(exc_type, exc, tb)
+            return
+        with contextlib.suppress(Exception):
+            sys.stdout.flush()
+        print(line, file=sys.stderr, flush=True)
+        os._exit(code)  # an uncaught exception would exit with 1; this happens while parsing, before any work
+
+    hook.lvtg_hook = True  # type: ignore[attr-defined]
+    sys.excepthook = hook
+    return True

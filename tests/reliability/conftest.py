@@ -25,17 +25,20 @@ def tree_checksums(root: Path) -> dict[str, str]:
 
 @pytest.fixture
 def run_cli(monkeypatch, capsys):
-    """`run_cli(entry_point, *args) -> (exit status, last line of stderr, all output)`, in this process.
+    """`run_cli(entry_point, *args, name=None) -> (exit status, last line of stderr, all output)`, in-process.
 
-    `entry_point` is a console entry point built with `lerobot_lvtg.utils.errors.command`.
+    `entry_point` is a console entry point built with `lerobot_lvtg.utils.errors.command`, or any function run
+    as the command `name` with `call_command`.
     """
+    from lerobot_lvtg.utils.errors import call_command
 
-    def run(entry_point, *args: str):
+    def run(entry_point, *args: str, name: str | None = None):
         capsys.readouterr()
-        monkeypatch.setattr(sys, "argv", [entry_point.command_name, *args])
+        name = name or entry_point.command_name
+        monkeypatch.setattr(sys, "argv", [name, *args])
         try:
-            code = entry_point.run()
-        except SystemExit as e:  # argparse
+            code = entry_point.run() if hasattr(entry_point, "run") else call_command(entry_point, name)
+        except SystemExit as e:  # argparse, or an entry point that exits itself
             code = e.code
         out = capsys.readouterr()
         lines = [line for line in out.err.splitlines() if line.strip()]

@@ -152,7 +152,7 @@ def test_cli_errors_name_the_problem(tmp_path, capfd):
     def fails_naming(args, needle):
         code = main(args)
         err = capfd.readouterr().err  # init_logging() logs to stderr
-        assert code == 1 and needle in err, (code, err)
+        assert code == 2 and needle in err.strip().splitlines()[-1], (code, err)
 
     fails_naming(["roi", f"--calibration={calib}", "--corners=1,2;3,4"], "`corners` must be 4 points")
     fails_naming(["roi", f"--calibration={calib}", "--corners=0,0;70,0;63,47;0,47"], "roi_corners")
