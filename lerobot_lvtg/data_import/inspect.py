@@ -30,6 +30,7 @@ import numpy as np
 from lerobot.utils.constants import OBS_IMAGES
 
 from lerobot_lvtg.constants import is_tactile_key
+from lerobot_lvtg.utils.errors import UsageError
 
 LOSSLESS_VIDEO_CODECS = ("ffv1", "png", "rawvideo")
 SHEET_TILE_HEIGHT = 96  # px; tiles are scaled to this height (nearest neighbour, so pixels stay visible)
@@ -138,14 +139,15 @@ def mean_darkening(enhancer, frame: np.ndarray) -> float:
 
 def inspect_dataset(dataset, contact_threshold: float = DEFAULT_CONTACT_THRESHOLD) -> DatasetSummary:
     """Summarise the tactile streams of a loaded `LeRobotDataset` (module docstring)."""
-    from lerobot_lvtg.datasets.tactile_calibration import load_dataset_calibrations
+    from lerobot_lvtg.datasets.tactile_calibration import load_dataset_calibrations_by_camera
     from lerobot_lvtg.tactile.calibration import CalibrationError
     from lerobot_lvtg.tactile.enhance import TactileEnhancer
 
     try:
-        calibrations, calib_error = load_dataset_calibrations(dataset.root), None
-    except CalibrationError as e:
-        calibrations, calib_error = {}, str(e)
+        calibrations, camera_errors = load_dataset_calibrations_by_camera(dataset.root)
+        calib_error = None
+    except CalibrationError as e:  # the index itself: no finger's calibration can be used
+        calibrations, camera_errors, calib_error = {}, {}, str(e)
     camera_keys = list(dataset.meta.camera_keys)
     tactile_keys = [k for k in camera_keys if is_tactile_key(k)]
     summaries = []
@@ -154,7 +156,8 @@ def inspect_dataset(dataset, contact_threshold: float = DEFAULT_CONTACT_THRESHOL
         camera = key[len(OBS_IMAGES) + 1 :]
         storage, lossless = _storage(feature)
         calib = calibrations.get(camera)
-        status = "present" if calib is not None else (f"invalid: {calib_error}" if calib_error else "missing")
+        error = str(camera_errors[camera]) if camera in camera_errors else calib_error
+        status = "present" if calib is not None else (f"invalid: {error}" if error else "missing")
         summary = TactileSummary(key, camera, tuple(feature["shape"]), storage, lossless, status)
         if calib is not None:
             h, w = feature["shape"][:2]
@@ -213,16 +216,18 @@ def contact_sheet(dataset, episode: int = 0, num_timestamps: int = 4) -> tuple[n
     Columns: every RGB camera, then per tactile camera the stored frame and (with a calibration that has
     a reference) its enhanced image [dark, bright, corrected reference] as RGB.
     """
-    from lerobot_lvtg.datasets.tactile_calibration import load_dataset_calibrations
+    from lerobot_lvtg.datasets.tactile_calibration import load_dataset_calibrations_by_camera
     from lerobot_lvtg.tactile.calibration import CalibrationError
     from lerobot_lvtg.tactile.enhance import TactileEnhancer
 
     if not 0 <= episode < dataset.meta.total_episodes:
-        raise ValueError(
+        raise UsageError(
             f"`episode` {episode} is out of range (the dataset has {dataset.meta.total_episodes})"
         )
+    if int(num_timestamps) < 1:
+        raise UsageError(f"`num_timestamps` must be >= 1, got {num_timestamps}")
     try:
-        calibrations = load_dataset_calibrations(dataset.root)
+        calibrations, _ = load_dataset_calibrations_by_camera(dataset.root)  # the fingers that load
     except CalibrationError:
         calibrations = {}
     start, stop = _episode_range(dataset, episode)

@@ -107,23 +107,43 @@ def load_dataset_calibrations(root: str | Path) -> dict[str, TactileCalibration]
         CalibrationError: The index or a calibration file is invalid, or a file's content hash differs
             from the one recorded in the index.
     """
+    calibrations, errors = load_dataset_calibrations_by_camera(root)
+    if errors:
+        raise next(iter(errors.values()))
+    return calibrations
+
+
+def load_dataset_calibrations_by_camera(
+    root: str | Path,
+) -> tuple[dict[str, TactileCalibration], dict[str, CalibrationError]]:
+    """The calibrations stored with the dataset that load, and the error of each camera whose one does not.
+
+    One finger's bad file (edited, so its hash no longer matches) does not make the other finger's invalid.
+
+    Raises:
+        CalibrationError: The index itself is invalid (then no camera's calibration can be trusted).
+    """
     folder = dataset_calibration_dir(root)
     index_path = folder / INDEX_FILE
     if not index_path.is_file():
-        return {}
+        return {}, {}
     index = _read_index(index_path)
-    calibrations = {}
+    calibrations, errors = {}, {}
     for name, entry in index["cameras"].items():
         _check_camera_name(name)
-        if not isinstance(entry, dict) or not isinstance(entry.get("file"), str):
-            raise CalibrationError(f"{index_path}: camera {name!r} entry needs a `file`")
-        calibration = TactileCalibration.load(folder / Path(entry["file"]).name)
-        if entry.get("content_hash") != calibration.content_hash():
-            raise CalibrationError(
-                f"{index_path}: `content_hash` of camera {name!r} does not match {entry['file']}"
-            )
+        try:
+            if not isinstance(entry, dict) or not isinstance(entry.get("file"), str):
+                raise CalibrationError(f"{index_path}: camera {name!r} entry needs a `file`")
+            calibration = TactileCalibration.load(folder / Path(entry["file"]).name)
+            if entry.get("content_hash") != calibration.content_hash():
+                raise CalibrationError(
+                    f"{index_path}: `content_hash` of camera {name!r} does not match {entry['file']}"
+                )
+        except CalibrationError as e:
+            errors[name] = e
+            continue
         calibrations[name] = calibration
-    return calibrations
+    return calibrations, errors
 
 
 def load_dataset_representations(root: str | Path) -> dict[str, str]:

@@ -13,8 +13,7 @@ lvtg-inspect --dataset.repo_id=user/lvtg_wipe --dataset.root=data/lvtg_wipe \
 ```
 """
 
-import logging
-import sys
+import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -26,8 +25,9 @@ from lerobot_lvtg.data_import.inspect import (
     contact_sheet,
     inspect_dataset,
 )
-from lerobot_lvtg.utils.errors import command
+from lerobot_lvtg.utils.errors import UsageError, command
 from lerobot_lvtg.utils.io import write_json_atomic, write_png_atomic
+from lerobot_lvtg.utils.paths import require_dataset_root, require_writable_dir
 
 
 @dataclass
@@ -63,6 +63,16 @@ class InspectConfig:
     contact_threshold: float = DEFAULT_CONTACT_THRESHOLD
     json_path: Path | None = None
 
+    def __post_init__(self) -> None:
+        if self.episode < 0:
+            raise ValueError(f"`episode` must be >= 0, got {self.episode}")
+        if self.num_timestamps < 1:
+            raise ValueError(f"`num_timestamps` must be >= 1, got {self.num_timestamps}")
+        if not math.isfinite(self.contact_threshold) or self.contact_threshold < 0:
+            raise ValueError(
+                f"`contact_threshold` must be a finite number >= 0, got {self.contact_threshold}"
+            )
+
 
 @parser.wrap()
 def inspect_tactile(cfg: InspectConfig):
@@ -70,19 +80,20 @@ def inspect_tactile(cfg: InspectConfig):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     if not cfg.dataset.repo_id:
-        logging.error("lvtg-inspect: `dataset.repo_id` is required")
-        sys.exit(2)
-    dataset = LeRobotDataset(cfg.dataset.repo_id, root=cfg.dataset.root)
+        raise UsageError("`dataset.repo_id` is required")
+    # A missing folder is named here; LeRobot would create it and then try the Hub.
+    root = require_dataset_root(cfg.dataset.root, cfg.dataset.repo_id)
+    name = cfg.dataset.repo_id.replace("/", "_")
+    output = cfg.output or Path(f"lvtg_contact_sheet_{name}_ep{cfg.episode}.png")
+    require_writable_dir(Path(output).parent, "output")
+    if cfg.json_path is not None:
+        require_writable_dir(Path(cfg.json_path).parent, "json_path")
+    dataset = LeRobotDataset(cfg.dataset.repo_id, root=root)
     summary = inspect_dataset(dataset, cfg.contact_threshold)
     print(summary.format())
     if not 0 <= cfg.episode < summary.num_episodes:
-        logging.error(
-            f"lvtg-inspect: `episode` {cfg.episode} is out of range ({summary.num_episodes} episodes)"
-        )
-        sys.exit(2)
+        raise UsageError(f"`episode` {cfg.episode} is out of range ({summary.num_episodes} episodes)")
     sheet, frames = contact_sheet(dataset, cfg.episode, cfg.num_timestamps)
-    name = cfg.dataset.repo_id.replace("/", "_")
-    output = cfg.output or Path(f"lvtg_contact_sheet_{name}_ep{cfg.episode}.png")
     write_png_atomic(output, sheet)
     print(f"contact sheet (episode {cfg.episode}, frames {frames}) -> {output}")
     if cfg.json_path is not None:

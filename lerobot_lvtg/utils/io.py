@@ -19,6 +19,8 @@ from typing import Any
 import cv2
 import numpy as np
 
+from lerobot_lvtg.utils.errors import NotWritableError
+
 # `mkstemp` creates 0600 files; give written files the usual mode (0666 minus the umask) instead. Reading the
 # umask means setting it, so this is done once at import, not per write (that would race with other threads).
 _UMASK = os.umask(0o022)
@@ -33,10 +35,20 @@ _NUMBER_LIST = re.compile(rf"\[\n\s*({_SCALAR}(?:,\n\s*{_SCALAR})*)\n\s*\]")
 
 
 def write_bytes_atomic(path: str | Path, data: bytes) -> None:
-    """Write `data` to `path` atomically, creating the parent folders."""
+    """Write `data` to `path` atomically, creating the parent folders.
+
+    Raises:
+        NotWritableError: The folder cannot be created or written to (the message names it).
+    """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    except (PermissionError, FileExistsError, NotADirectoryError) as e:
+        # Name the folder the user gave, not the hidden temporary file.
+        raise NotWritableError(
+            f"cannot write {path}: folder {path.parent} is not writable ({e.strerror})"
+        ) from None
     try:
         with os.fdopen(fd, "wb") as f:
             os.fchmod(f.fileno(), _FILE_MODE)

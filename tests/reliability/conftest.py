@@ -1,26 +1,11 @@
 """Helpers of the bad-input tests: run a command in-process, and checksum a folder before and after."""
 
-import hashlib
-import os
 import sys
 from pathlib import Path
 
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-
-
-def tree_checksums(root: Path) -> dict[str, str]:
-    """Relative path -> sha256 of every file, and "<dir>" for every folder, under `root` (hidden ones too)."""
-    root = Path(root)
-    out = {}
-    for dirpath, dirnames, filenames in os.walk(root):
-        for d in dirnames:
-            out[str(Path(dirpath, d).relative_to(root))] = "<dir>"
-        for f in filenames:
-            path = Path(dirpath, f)
-            out[str(path.relative_to(root))] = hashlib.sha256(path.read_bytes()).hexdigest()
-    return out
 
 
 @pytest.fixture

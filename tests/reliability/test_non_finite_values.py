@@ -7,7 +7,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from conftest import tree_checksums
+from reliability_helpers import tree_checksums
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "data_import"))
 from lvtg_bag_fixtures import stream, write_bag  # noqa: E402

@@ -9,8 +9,8 @@ import sys
 import time
 from pathlib import Path
 
-from conftest import tree_checksums
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from reliability_helpers import tree_checksums
 
 from lerobot_lvtg.scripts import lvtg_sim_generate
 from lerobot_lvtg.scripts.lvtg_sim_generate import main
