@@ -128,6 +128,20 @@ class RoiConfig:
     preview: Path | None = None
 
 
+def _corner_array(points, source: str) -> np.ndarray:
+    """`points` as a (4, 2) float array of finite pixel coordinates; `source` names where they came from."""
+    expected = "4 points (x, y) in the order TL, TR, BR, BL"
+    if not isinstance(points, (list, tuple)) or len(points) != 4:
+        raise CalibrationError(f"{source} must be {expected}, got {points!r}")
+    for i, point in enumerate(points):
+        if not isinstance(point, (list, tuple)) or len(point) != 2:
+            raise CalibrationError(f"{source}: point {i + 1} must be (x, y), got {point!r} ({expected})")
+        for v in point:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+                raise CalibrationError(f"{source}: point {i + 1} {point!r} must hold two finite numbers")
+    return np.asarray(points, dtype=np.float64)
+
+
 def _parse_corners(cfg: RoiConfig) -> np.ndarray | None:
     if cfg.corners is not None and cfg.corners_file is not None:
         raise CalibrationError("give either `corners` or `corners_file`, not both")
@@ -136,22 +150,25 @@ def _parse_corners(cfg: RoiConfig) -> np.ndarray | None:
             points = [[float(v) for v in p.split(",")] for p in cfg.corners.split(";") if p.strip()]
         except ValueError as e:
             raise CalibrationError(f"`corners` must look like 'x,y;x,y;x,y;x,y', got {cfg.corners!r}") from e
-    elif cfg.corners_file is not None:
+        return _corner_array(points, "`corners`")
+    if cfg.corners_file is not None:
         try:
             data = json.loads(Path(cfg.corners_file).read_text())
-        except (OSError, json.JSONDecodeError) as e:
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
             raise CalibrationError(
                 f"`corners_file` {cfg.corners_file} is not a readable JSON file: {e}"
             ) from e
         points = data.get("roi_corners") if isinstance(data, dict) else data
-    else:
+        return _corner_array(points, f"`corners_file` {cfg.corners_file}")
+    return None
+
+
+def _check_roi_size(roi_size: list[int] | None) -> tuple[int, int] | None:
+    if roi_size is None:
         return None
-    arr = np.asarray(points, dtype=np.float64) if points is not None else np.zeros(0)
-    if arr.shape != (4, 2):
-        raise CalibrationError(
-            f"`corners` must be 4 points (x, y) in the order TL, TR, BR, BL, got {points!r}"
-        )
-    return arr
+    if len(roi_size) != 2 or any(int(v) < 1 for v in roi_size):
+        raise CalibrationError(f"`roi_size` must be [width, height] of positive pixels, got {roi_size!r}")
+    return int(roi_size[0]), int(roi_size[1])
 
 
 def run_roi(cfg: RoiConfig) -> TactileCalibration | None:
@@ -173,12 +190,17 @@ def run_roi(cfg: RoiConfig) -> TactileCalibration | None:
         raise CalibrationError(f"`points_in` must be 'undistorted' or 'raw', got {cfg.points_in!r}")
     if cfg.points_in == "raw":
         corners = raw_to_undistorted(corners, calibration)
-    if cfg.roi_size is None:
+    roi_size = _check_roi_size(cfg.roi_size)
+    if not np.isfinite(corners).all():  # e.g. a raw point that undistorts to nowhere
+        raise CalibrationError(f"`corners` {corners.tolist()} are not finite in the undistorted frame")
+    if roi_size is None:
         top, bottom = np.linalg.norm(corners[1] - corners[0]), np.linalg.norm(corners[2] - corners[3])
         left, right = np.linalg.norm(corners[3] - corners[0]), np.linalg.norm(corners[2] - corners[1])
         roi_size = (int(round((top + bottom) / 2)), int(round((left + right) / 2)))
-    else:
-        roi_size = tuple(cfg.roi_size)
+        if min(roi_size) < 1:
+            raise CalibrationError(
+                f"`corners` {corners.tolist()} enclose no area (the ROI would be {roi_size})"
+            )
     updated = calibration.replace(
         roi_corners=corners, roi_size=roi_size, roi_warp=cfg.warp, reference=None, reference_file=""
     )
