@@ -40,6 +40,7 @@ from torch import Tensor, nn
 
 from lerobot_lvtg.encoder.configuration_lvtg_encoder import LVTGEncoderConfig
 from lerobot_lvtg.encoder.loss import ClipLoss
+from lerobot_lvtg.utils.paths import require_safetensors_file
 
 logger = logging.getLogger(__name__)
 
@@ -90,7 +91,7 @@ def load_backbone_state_dict(spec: str) -> dict[str, Tensor]:
         if not path.is_file():
             raise FileNotFoundError(f"`pretrained_backbone_weights` file {path} does not exist.")
         if path.suffix == ".safetensors":
-            state = load_file(str(path))
+            state = load_file(str(require_safetensors_file(path, "`pretrained_backbone_weights`")))
         else:
             state = torch.load(path, map_location="cpu", weights_only=True)
         if not isinstance(state, dict):
@@ -450,6 +451,7 @@ class LVTGEncoder(
                 token=token,
                 local_files_only=local_files_only,
             )
+        require_safetensors_file(model_file, f"LVTG encoder {model_id}")
         load_model(model, model_file, strict=strict, device=map_location)
         model.eval()
         return model

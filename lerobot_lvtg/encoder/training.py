@@ -53,6 +53,13 @@ from lerobot_lvtg.encoder.data import (
 )
 from lerobot_lvtg.encoder.evaluation import RetrievalEvalConfig, evaluate_encoder, format_table
 from lerobot_lvtg.encoder.modeling_lvtg_encoder import VISUAL_FEATURES_KEY, LVTGEncoder
+from lerobot_lvtg.utils.errors import InputNotFoundError, OutputExistsError
+from lerobot_lvtg.utils.paths import (
+    remove_stale_temp_dirs,
+    require_dataset_root,
+    require_safetensors_file,
+    require_writable_dir,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -163,7 +170,7 @@ def last_checkpoint_dir(output_dir: Path) -> Path:
     """
     last = Path(output_dir) / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK
     if not last.exists():
-        raise FileNotFoundError(f"No checkpoint to resume from: {last} does not exist.")
+        raise InputNotFoundError(f"No checkpoint to resume from in `output_dir`: {last} does not exist")
     return last.resolve()
 
 
@@ -367,11 +374,20 @@ def pretrain(cfg: LVTGPretrainConfig, stop_after_step: int | None = None) -> Pre
     )
     if cfg.resume:
         ckpt = last_checkpoint_dir(output_dir)
+        # What a run killed while writing a checkpoint left (`.<step>.tmp-<pid>`, `.<step>.old-<pid>`).
+        if is_main:
+            remove_stale_temp_dirs(output_dir / CHECKPOINTS_DIR, ".*.tmp", glob=True)
+            remove_stale_temp_dirs(output_dir / CHECKPOINTS_DIR, ".*.old", glob=True)
+        for file in sorted(ckpt.rglob("*.safetensors")):
+            require_safetensors_file(file, "resume checkpoint")
     elif output_dir.exists() and any(output_dir.iterdir()):
-        raise FileExistsError(
+        raise OutputExistsError(
             f"`output_dir` {output_dir} already exists; pass `--resume=true` or another folder."
         )
+    else:
+        require_writable_dir(output_dir, "output_dir")
 
+    require_dataset_root(cfg.dataset.root, cfg.dataset.repo_id)
     dataset = _load_dataset(cfg)
     shapes = check_dataset_features(dataset.meta.features, cfg.encoder)
     train_eps, val_eps, train_rows, val_rows = make_splits(cfg, dataset)

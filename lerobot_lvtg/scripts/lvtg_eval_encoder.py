@@ -31,7 +31,10 @@ from lerobot_lvtg.encoder.data import check_dataset_features, episode_rows, make
 from lerobot_lvtg.encoder.evaluation import RetrievalEvalConfig, evaluate_encoder, format_table
 from lerobot_lvtg.encoder.modeling_lvtg_encoder import LVTGEncoder
 from lerobot_lvtg.encoder.training import SPLIT_FILE
-from lerobot_lvtg.utils.errors import command
+from lerobot_lvtg.utils.errors import OutputExistsError, UsageError, command
+from lerobot_lvtg.utils.paths import require_dataset_root, require_local_or_hub_path, require_writable_dir
+
+RESULT_FILES = ("eval_encoder.json", "embedding_map.png")
 
 
 @dataclass
@@ -47,6 +50,7 @@ class EvalEncoderConfig:
         tactile_input: "auto" | "enhance" | "as_stored"; must give the representation the encoder expects.
         device: Torch device; default cuda when available.
         eval: Retrieval / probe options.
+        overwrite: Replace the results of an earlier evaluation in `output_dir` (refused otherwise).
     """
 
     dataset: DatasetConfig
@@ -57,10 +61,30 @@ class EvalEncoderConfig:
     tactile_input: str = "auto"
     device: str | None = None
     eval: RetrievalEvalConfig = field(default_factory=RetrievalEvalConfig)
+    overwrite: bool = False
 
     def __post_init__(self) -> None:
         if not self.encoder_path:
             raise ValueError("`encoder_path` is required (a checkpoint folder or a Hub repo id).")
+        require_local_or_hub_path(self.encoder_path, "encoder_path")
+
+
+def check_output_dir(output_dir: Path, overwrite: bool) -> None:
+    """Refuse to replace an earlier evaluation's results in `output_dir` unless `overwrite`; and a read-only one.
+
+    Raises:
+        OutputExistsError: `output_dir` holds `eval_encoder.json` or `embedding_map.png` and not `overwrite`.
+        NotWritableError: `output_dir` (or the folder it would be created in) is read-only.
+    """
+    earlier = [output_dir / name for name in RESULT_FILES if (output_dir / name).exists()]
+    if earlier and not overwrite:
+        raise OutputExistsError(
+            f"`output_dir`: {earlier[0]} holds an earlier evaluation; pass --overwrite=true to replace it "
+            "or choose another --output_dir"
+        )
+    if earlier:
+        logging.warning(f"Replacing the earlier results in {output_dir} (--overwrite=true).")
+    require_writable_dir(output_dir, "output_dir")
 
 
 @parser.wrap()
@@ -68,22 +92,22 @@ def eval_encoder(cfg: EvalEncoderConfig) -> dict:
     """Load the encoder and the dataset, check they match, evaluate, write JSON + PNG."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    check_output_dir(Path(cfg.output_dir), cfg.overwrite)
+    root = require_dataset_root(cfg.dataset.root, cfg.dataset.repo_id)
     device = torch.device(cfg.device or ("cuda" if torch.cuda.is_available() else "cpu"))
     model = LVTGEncoder.from_pretrained(cfg.encoder_path).to(device).eval()
-    dataset = LeRobotDataset(
-        cfg.dataset.repo_id, root=cfg.dataset.root, video_backend=cfg.dataset.video_backend
-    )
+    dataset = LeRobotDataset(cfg.dataset.repo_id, root=root, video_backend=cfg.dataset.video_backend)
     shapes = check_dataset_features(dataset.meta.features, model.config)
     tactile_input = make_tactile_input(dataset.root, model.config.tactile_keys, cfg.tactile_input)
     if tactile_input.representation != model.config.tactile_representation:
-        raise ValueError(
+        raise UsageError(
             f"The encoder expects `{model.config.tactile_representation}` tactile images but this dataset gives "
             f"`{tactile_input.representation}` ones (`tactile_input={cfg.tactile_input}`)."
         )
     for key, expected in model.config.input_shapes.items():
         actual = {**shapes, **tactile_input.output_shapes}.get(key)
         if actual is not None and list(actual) != list(expected):
-            raise ValueError(
+            raise UsageError(
                 f"`{key}` is {actual} in this dataset but the encoder was trained on {expected}."
             )
     for key, h in model.config.tactile_calibration_hashes.items():
@@ -100,7 +124,7 @@ def eval_encoder(cfg: EvalEncoderConfig) -> dict:
     train_eps = cfg.train_episodes if cfg.train_episodes is not None else split.get("train_episodes")
     bad = [e for e in [*val_eps, *(train_eps or [])] if not 0 <= e < dataset.meta.total_episodes]
     if bad:
-        raise ValueError(f"Episodes {bad} are not in the dataset (0..{dataset.meta.total_episodes - 1}).")
+        raise UsageError(f"Episodes {bad} are not in the dataset (0..{dataset.meta.total_episodes - 1}).")
     results = evaluate_encoder(
         model,
         dataset,

@@ -171,17 +171,18 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def remove_stale_temp_dirs(folder: str | Path, prefix: str) -> list[Path]:
-    """Remove `<folder>/<prefix>-<pid>` folders whose process is gone (left by a killed run); returns them.
+def remove_stale_temp_dirs(folder: str | Path, prefix: str, glob: bool = False) -> list[Path]:
+    """Remove `<folder>/<prefix>-<pid>` entries whose process is gone (left by a killed run); returns them.
 
-    A folder of a process that is still running (another run writing beside this one) is kept.
+    With `glob`, `prefix` is a glob pattern (e.g. `".*.tmp"` for every `.<name>.tmp-<pid>`). An entry of a
+    process that is still running (another run writing beside this one) is kept.
     """
     folder = Path(folder)
     removed = []
     if not folder.is_dir():
         return removed
     for path in folder.glob(f"{prefix}-*"):
-        pid = path.name[len(prefix) + 1 :]
+        pid = path.name.rsplit("-", 1)[1] if glob else path.name[len(prefix) + 1 :]
         if not pid.isdigit() or int(pid) == os.getpid() or _pid_alive(int(pid)):
             continue
         if path.is_dir() and not path.is_symlink():
@@ -208,3 +209,52 @@ def recover_interrupted_replace(dest: str | Path) -> None:
             os.rename(path, dest)
         else:
             shutil.rmtree(path, ignore_errors=True)
+
+
+def require_safetensors_file(path: str | Path, what: str) -> Path:
+    """Check that `path` is a complete safetensors file before a loader reads it; returns it as a Path.
+
+    Reads only the header: its length, its JSON, and that every tensor's byte range lies inside the file
+    (a truncated or overwritten file fails here with its name, instead of safetensors' "invalid header
+    length" without one).
+
+    Raises:
+        InputNotFoundError: The file does not exist.
+        UsageError: The file is not a valid safetensors file (the message names it and says why).
+    """
+    import json
+    import struct
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputNotFoundError(f"{what}: {path} does not exist")
+    size = path.stat().st_size
+
+    def bad(reason: str) -> UsageError:
+        return UsageError(
+            f"{what}: {path} is not a valid safetensors file ({reason}); it may be truncated or corrupt"
+        )
+
+    with open(path, "rb") as f:
+        head = f.read(8)
+        if len(head) < 8:
+            raise bad(f"{size} bytes, shorter than the 8-byte header length")
+        (header_len,) = struct.unpack("<Q", head)
+        if header_len > size - 8:
+            raise bad(f"header length {header_len} exceeds the file size {size}")
+        try:
+            header = json.loads(f.read(header_len))
+        except (UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise bad(f"header is not JSON: {e}") from None
+    if not isinstance(header, dict):
+        raise bad("header is not a JSON object")
+    data_size = size - 8 - header_len
+    for name, entry in header.items():
+        if name == "__metadata__":
+            continue
+        offsets = entry.get("data_offsets") if isinstance(entry, dict) else None
+        if not (
+            isinstance(offsets, list) and len(offsets) == 2 and 0 <= offsets[0] <= offsets[1] <= data_size
+        ):
+            raise bad(f"tensor {name!r} lies outside the file's {data_size} data bytes")
+    return path
