@@ -27,6 +27,7 @@ from lerobot_lvtg.sim.protocol import (
     TASKS,
     VARIANTS,
     ProtocolBudget,
+    execution_table,
     learning_curve_table,
     plot_learning_curves,
     protocol_tables,
@@ -59,6 +60,10 @@ def main() -> None:
     ap.add_argument("--temporal_ensemble_coeff", type=float, help="ACT's ensembling coefficient; -1 = off")
     ap.add_argument("--relative_action_joints", nargs="*", help="state-relative action dims (none: absolute)")
     ap.add_argument("--trainer", choices=("lvtg-train", "lerobot-train"))
+    ap.add_argument(
+        "--execution_modes", nargs="*", help="e.g. ensemble:0.01 steps:1 steps:5 (final policies)"
+    )
+    ap.add_argument("--execution_variants", nargs="*", choices=(*VARIANTS, *EXTRA_VARIANTS))
     ap.add_argument("--name", help="results file name (default: the preset, or 'custom' when overridden)")
     ap.add_argument("--batch_size", type=int, default=8)
     ap.add_argument("--device", default="cpu", help="torch device of the policies (e.g. cuda)")
@@ -71,7 +76,8 @@ def main() -> None:
         p["seeds"] = args.seeds
     overridden = False
     for key in ("demos", "heldout_demos", "pretrain_steps", "train_steps", "eval_episodes", "curve_points",
-                "curve_episodes", "n_action_steps", "variants", "relative_action_joints", "trainer"):  # fmt: skip
+                "curve_episodes", "n_action_steps", "variants", "relative_action_joints", "trainer",
+                "execution_modes", "execution_variants"):  # fmt: skip
         if getattr(args, key) is not None:
             p[key] = getattr(args, key)
             overridden = True
@@ -90,6 +96,9 @@ def main() -> None:
     summary, offline_summary, md = protocol_tables(results, budget)
     md += "\n\nLearning curves (closed loop and held-out gripper error per checkpoint):\n\n"
     md += learning_curve_table(results, budget)
+    if budget.execution_modes:
+        md += "\n\nExecution of the final policies (ACT's temporal ensembling or n actions per chunk):\n\n"
+        md += execution_table(results, budget)
     wall = time.perf_counter() - t0
     header = (f"lvtg_sim protocol, budget {name!r}: {p['demos']} demos/task, encoder {p['pretrain_steps']} "
               f"steps, policies {p['train_steps']} steps (batch {args.batch_size}), {p['eval_episodes']} eval "

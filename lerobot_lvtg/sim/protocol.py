@@ -34,6 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
+from lerobot_lvtg.utils.io import write_json_atomic
+
 TASKS = ("fragile_grasp", "wipe", "pour")
 VARIANTS = ("none", "raw", "pretrained")
 # Variants beyond the paper's three (off by default): the pretrained encoder's tactile feature-map cells as
@@ -100,6 +102,10 @@ class ProtocolBudget:
             policy), each scored offline and closed loop.
         curve_episodes: Closed-loop episodes of each intermediate checkpoint (the final one gets
             `eval_episodes`).
+        execution_modes: Other ways to execute the final policies, each scored closed loop on
+            `curve_episodes` (the same seeds): "ensemble:<coeff>" (ACT's temporal ensembling) or
+            "steps:<n>" (n actions per chunk, open loop).
+        execution_variants: The variants whose final policy gets the `execution_modes` sweep.
     """
 
     demos: int = 20
@@ -122,8 +128,12 @@ class ProtocolBudget:
     trainer: str = "lvtg-train"
     curve_points: int = 1
     curve_episodes: int = 20
+    execution_modes: list[str] = field(default_factory=list)
+    execution_variants: list[str] = field(default_factory=lambda: ["raw"])
 
     def __post_init__(self):
+        for mode in self.execution_modes:
+            execution_args(mode)  # raises on a malformed mode
         if self.trainer not in TRAINERS:
             raise ValueError(f"`trainer` must be one of {list(TRAINERS)}; got {self.trainer!r}.")
         if self.temporal_ensemble_coeff is not None and self.n_action_steps != 1:
@@ -169,6 +179,19 @@ class ProtocolBudget:
             f"--policy.n_action_steps={self.n_action_steps}",
             "--policy.relative_action_joints=[" + ",".join(self.relative_action_joints) + "]",
         ]
+
+
+def execution_args(mode: str) -> list[str]:
+    """`lvtg-sim-eval` overrides of a checkpoint's execution: "ensemble:<coeff>" or "steps:<n>"."""
+    kind, _, value = mode.partition(":")
+    try:
+        if kind == "ensemble":
+            return [f"--policy.temporal_ensemble_coeff={float(value)}", "--policy.n_action_steps=1"]
+        if kind == "steps" and int(value) >= 1:
+            return ["--policy.temporal_ensemble_coeff=null", f"--policy.n_action_steps={int(value)}"]
+    except ValueError:
+        pass
+    raise ValueError(f"execution mode must be 'ensemble:<coeff>' or 'steps:<n>' (n >= 1); got {mode!r}.")
 
 
 def run_command(cmd: list[str], log: Path) -> float:
@@ -217,7 +240,8 @@ def run_task_seed(
     Returns:
         {"rows": {controller: lvtg-sim-eval metrics without per-episode results}, "offline": {variant:
         `evaluate_policy_offline` on the held-out demos}, "curves": {variant: [{"step", "closed_loop",
-        "offline"} per checkpoint]}, "timings_s": {stage: s}}.
+        "offline"} per checkpoint]}, "execution": {variant: {mode: metrics}} of the execution sweep,
+        "timings_s": {stage: s}}.
     """
     from lerobot.common.train_utils import get_step_checkpoint_dir
     from lerobot.utils.constants import CHECKPOINTS_DIR, LAST_CHECKPOINT_LINK, PRETRAINED_MODEL_DIR
@@ -254,7 +278,7 @@ def run_task_seed(
             "--wandb.enable=false", "--progress_bar=false", f"--seed={seed}",
         ], log)  # fmt: skip
         encoder = enc_dir / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK / PRETRAINED_MODEL_DIR
-    rows, offline, curves = {}, {}, {}
+    rows, offline, curves, execution = {}, {}, {}, {}
     every = budget.train_steps // budget.curve_points
     for variant in budget.variants:
         out = root / f"policy_{variant}"
@@ -289,6 +313,26 @@ def run_task_seed(
             curves[variant].append({"step": step, "closed_loop": closed_loop, "offline": offline_step})
         rows[variant] = curves[variant][-1]["closed_loop"]
         offline[variant] = curves[variant][-1]["offline"]
+        if variant in budget.execution_variants:
+            for mode in budget.execution_modes:
+                metrics_file = root / f"eval_{variant}_{mode.replace(':', '_')}.json"
+                say(
+                    f"[{task} seed {seed}] {variant} executed {mode}: lvtg-sim-eval, {budget.curve_episodes} episodes"
+                )
+                timings[f"eval_{variant}_{mode}"] = run_command(_py("lerobot_lvtg.scripts.lvtg_sim_eval") + [
+                    f"--policy.path={checkpoint}", f"--policy.device={budget.device}", *execution_args(mode),
+                    f"--env.task={task}", f"--n_episodes={budget.curve_episodes}", f"--output_path={metrics_file}",
+                ], log)  # fmt: skip
+                execution.setdefault(variant, {})[mode] = _read_metrics(metrics_file)
+        # What is measured so far survives a later failure or an interrupted run.
+        partial = {
+            "rows": rows,
+            "offline": offline,
+            "curves": curves,
+            "execution": execution,
+            "timings_s": timings,
+        }
+        write_json_atomic(root / "partial_results.json", partial, default=float)
     tune = budget.blind_tune_episodes or max(10, budget.eval_episodes)
     for controller in BASELINES:
         metrics_file = root / f"eval_{controller}.json"
@@ -298,7 +342,7 @@ def run_task_seed(
             f"--blind_tune_episodes={tune}", f"--output_path={metrics_file}",
         ], log)  # fmt: skip
         rows[controller] = _read_metrics(metrics_file)
-    return {"rows": rows, "offline": offline, "curves": curves, "timings_s": timings}
+    return {"rows": rows, "offline": offline, "curves": curves, "execution": execution, "timings_s": timings}
 
 
 def run_protocol(
@@ -441,6 +485,23 @@ def learning_curve_table(results: dict, budget: ProtocolBudget) -> str:
                         f"| {task} | {seed} | {CONTROLLER_NAMES[variant]} | {p['step']} | "
                         f"{pooled['rate']:.2f} [{pooled['ci95'][0]:.2f}, {pooled['ci95'][1]:.2f}] | "
                         f"{pooled['episodes']} | {mae:.3f} | {cell} |"
+                    )
+    return "\n".join(lines)
+
+
+def execution_table(results: dict, budget: ProtocolBudget) -> str:
+    """Markdown: closed-loop completion of the final policies under each execution mode."""
+    lines = ["| task | seed | controller | execution | completion [95 % CI] | episodes | damage | slips |",
+             "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for task in budget.tasks:
+        for seed, result in results[task].items():
+            for variant, modes in result.get("execution", {}).items():
+                for mode, m in modes.items():
+                    pooled = pooled_completion([m])
+                    lines.append(
+                        f"| {task} | {seed} | {CONTROLLER_NAMES[variant]} | {mode} | {pooled['rate']:.2f} "
+                        f"[{pooled['ci95'][0]:.2f}, {pooled['ci95'][1]:.2f}] | {pooled['episodes']} | "
+                        f"{m['damage_count']} | {m['slip_count']} |"
                     )
     return "\n".join(lines)
 
