@@ -14,7 +14,9 @@ written, and streams frames into LeRobot's writer, so memory stays at a few fram
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +37,7 @@ from lerobot_lvtg.data_import.writer import (
     push_dataset,
     vector_feature,
 )
+from lerobot_lvtg.utils.errors import UsageError
 from lerobot_lvtg.utils.values import first_non_finite
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
@@ -294,6 +297,32 @@ class _BagScan:
     timestamp_source: dict[str, str]
 
 
+def _raised_by_rosbags(exc: BaseException) -> bool:
+    """Whether `exc` is rosbags' own error type or was raised inside rosbags' code (a struct / decode error)."""
+    if type(exc).__module__.startswith("rosbags"):
+        return True
+    tb = exc.__traceback__
+    while tb is not None and tb.tb_next is not None:
+        tb = tb.tb_next
+    return tb is not None and f"{os.sep}rosbags{os.sep}" in tb.tb_frame.f_code.co_filename
+
+
+@contextlib.contextmanager
+def _reading_bag(path: Path):
+    """`_open_reader(path)` as a context, with rosbags' own errors (bad file magic, a truncated chunk, ...)
+    turned into a `DataImportError` naming the bag."""
+    try:
+        with _open_reader(path) as reader:
+            yield reader
+    except UsageError:
+        raise
+    except Exception as e:  # noqa: BLE001 - whatever rosbags raises for a file it cannot read
+        if not _raised_by_rosbags(e):
+            raise
+        reason = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
+        raise DataImportError(f"bag {path}: not a readable ROS bag, or truncated ({reason})") from e
+
+
 def _open_reader(path: Path):
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
@@ -335,7 +364,7 @@ def _scan_bag(path: Path, streams: list[_Stream], cfg: RosbagImportConfig, first
     header = defaultdict(list)
     receive = defaultdict(list)
     first_msg = {}
-    with _open_reader(path) as reader:
+    with _reading_bag(path) as reader:
         conns = _connections(reader, streams, path)
         selected = [c for cs in conns.values() for c in cs]
         for conn, t_ns, raw in reader.messages(connections=selected):
@@ -445,7 +474,7 @@ def _write_bag(
                 episode_frames = []
             next_frame += 1
 
-    with _open_reader(scan.path) as reader:
+    with _reading_bag(scan.path) as reader:
         conns = _connections(reader, streams, scan.path)
         selected = [c for cs in conns.values() for c in cs]
         total = sum(reader.topics[t].msgcount for t in conns)
