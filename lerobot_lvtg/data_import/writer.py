@@ -22,6 +22,7 @@ from lerobot.utils.constants import HF_LEROBOT_HOME, OBS_IMAGES
 
 from lerobot_lvtg.constants import TACTILE_LEFT, TACTILE_RIGHT
 from lerobot_lvtg.data_import.errors import DataImportError
+from lerobot_lvtg.utils.paths import require_writable_dir
 from lerobot_lvtg.utils.values import require_finite_frame
 
 IMPORT_REPORT_FILE = "lvtg_import.json"
@@ -73,6 +74,8 @@ class ImportDatasetConfig:
         root = self.resolved_root()
         if root.exists():
             raise DataImportError(f"output folder {root} already exists; choose a new `dataset.root`")
+        # The dataset is staged beside `root` and renamed into place: its parent must be writable.
+        require_writable_dir(root, "dataset.root")
 
 
 @dataclass

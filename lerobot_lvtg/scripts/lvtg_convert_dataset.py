@@ -27,7 +27,8 @@ from lerobot.utils.utils import init_logging
 
 from lerobot_lvtg.tactile.calibration import TactileCalibration
 from lerobot_lvtg.tactile.convert import convert_dataset
-from lerobot_lvtg.utils.errors import call_command
+from lerobot_lvtg.utils.errors import OutputExistsError, call_command
+from lerobot_lvtg.utils.paths import require_dataset_root, require_writable_dir
 
 logger = logging.getLogger(__name__)
 
@@ -57,6 +58,12 @@ def run(cfg: ConvertDatasetConfig) -> Path:
     src_root = cfg.dataset.root or HF_LEROBOT_HOME / cfg.dataset.repo_id
     new_repo_id = cfg.new_repo_id or f"{cfg.dataset.repo_id}_enhanced"
     dst_root = cfg.new_root or HF_LEROBOT_HOME / new_repo_id
+    require_dataset_root(src_root, cfg.dataset.repo_id)
+    if Path(dst_root).exists():
+        raise OutputExistsError(
+            f"`new_root`: output dataset {dst_root} already exists; choose another folder"
+        )
+    require_writable_dir(Path(dst_root), "new_root")  # written beside it, then renamed
     calibrations = {name: TactileCalibration.load(path) for name, path in cfg.calibrations.items()} or None
     return convert_dataset(src_root, dst_root, calibrations, cfg.input)
 

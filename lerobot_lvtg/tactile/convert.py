@@ -44,6 +44,7 @@ from lerobot_lvtg.datasets.tactile_calibration import (
 from lerobot_lvtg.tactile.calibration import CalibrationError, TactileCalibration
 from lerobot_lvtg.tactile.enhance import TactileEnhancer
 from lerobot_lvtg.tactile.rectify import TactileRectifier
+from lerobot_lvtg.utils.errors import OutputExistsError
 
 logger = logging.getLogger(__name__)
 # LeRobot's default image-stat quantiles (the stats columns already in the episode metadata say which).
@@ -153,7 +154,7 @@ def convert_dataset(
     if not info_path.is_file():
         raise CalibrationError(f"{src_root} is not a LeRobot dataset (no meta/info.json)")
     if dst_root.exists():
-        raise FileExistsError(f"output dataset {dst_root} already exists")
+        raise OutputExistsError(f"output dataset {dst_root} already exists")
     info = json.loads(info_path.read_text())
     if calibrations is None:
         calibrations = load_dataset_calibrations(src_root)

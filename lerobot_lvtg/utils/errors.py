@@ -151,31 +151,42 @@ def _draccus_errors_propagate() -> Iterator[None]:
         lerobot_parser.DecodingError = saved
 
 
-def _strip_debug_flag() -> None:
-    if DEBUG_FLAG in sys.argv[1:]:
-        sys.argv = [sys.argv[0], *(a for a in sys.argv[1:] if a != DEBUG_FLAG)]
-        os.environ[DEBUG_ENV] = "1"
+def _strip_debug_flag() -> bool:
+    """Remove `--debug` from `sys.argv`; returns whether it was there."""
+    if DEBUG_FLAG not in sys.argv[1:]:
+        return False
+    sys.argv = [sys.argv[0], *(a for a in sys.argv[1:] if a != DEBUG_FLAG)]
+    return True
 
 
 def call_command(fn: Callable[[], Any], command: str) -> int:
     """Run `fn()` as the command `command` and return its exit status (printing the refusal, if any).
 
     `fn` returns None (success) or an int exit status; `SystemExit` (argparse's usage errors, `--help`)
-    passes through unchanged.
+    passes through unchanged. `--debug` sets `LVTG_DEBUG=1` for the duration of the call (so processes the
+    command starts see it too).
     """
-    _strip_debug_flag()
+    saved_env = os.environ.get(DEBUG_ENV)
+    if _strip_debug_flag():
+        os.environ[DEBUG_ENV] = "1"
     try:
-        with _draccus_errors_propagate():
-            result = fn()
-    except SystemExit:
-        raise
-    except BaseException as exc:  # noqa: BLE001 - every failure ends in one line
-        line, code = error_line(command, exc)
-        if debug_enabled():
-            traceback.print_exception(exc)
-        sys.stdout.flush()
-        print(line, file=sys.stderr, flush=True)
-        return code
+        try:
+            with _draccus_errors_propagate():
+                result = fn()
+        except SystemExit:
+            raise
+        except BaseException as exc:  # noqa: BLE001 - every failure ends in one line
+            line, code = error_line(command, exc)
+            if debug_enabled():
+                traceback.print_exception(exc)
+            sys.stdout.flush()
+            print(line, file=sys.stderr, flush=True)
+            return code
+    finally:
+        if saved_env is None:
+            os.environ.pop(DEBUG_ENV, None)
+        else:
+            os.environ[DEBUG_ENV] = saved_env
     return result if isinstance(result, int) and not isinstance(result, bool) else 0
 
 

@@ -135,8 +135,9 @@ def require_writable_dir(path: str | Path, what: str) -> Path:
     if probe.exists() and not probe.is_dir():
         raise NotWritableError(f"`{what}`: {probe} is a file, so the folder {path} cannot be created")
     if not os.access(probe, os.W_OK | os.X_OK):
-        where = "folder" if probe == path else f"folder {path} cannot be created in"
-        raise NotWritableError(f"`{what}`: {where} {probe} is not writable")
+        if probe == path:
+            raise NotWritableError(f"`{what}`: folder {path} is not writable")
+        raise NotWritableError(f"`{what}`: cannot create {path}: folder {probe} is not writable")
     return path
 
 
