@@ -43,3 +43,5 @@ def test_cpu_profile_is_small_and_cli_overridable(monkeypatch, variant):
     assert p.tactile_mode == VARIANTS[variant] and p.device == "cpu"
     assert p.dim_model <= 64 and p.n_encoder_layers == 1 and cfg.num_workers == 0
     assert cfg.steps == 7  # the command line wins over the file
+    # Reactive execution: a fresh chunk every control step, ensembled (ACT's temporal ensembling).
+    assert (p.temporal_ensemble_coeff, p.n_action_steps, p.chunk_size) == (0.01, 1, 20)

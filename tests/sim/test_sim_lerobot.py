@@ -326,17 +326,21 @@ def _run(cmd, tmp):
 
 
 @pytest.mark.slow
-def test_lerobot_eval_runs_a_tiny_act_lvtg_checkpoint(sim_dataset, tmp_path):
+def test_lerobot_eval_runs_a_checkpoint_with_the_cpu_profiles_reactive_execution(sim_dataset, tmp_path):
+    """A checkpoint trained from `configs/policy/act_lvtg_raw_cpu.json` carries temporal ensembling; LeRobot's
+    `lerobot-eval` and `lvtg-sim-eval` run it that way (a new chunk every control step), with state-relative
+    gripper targets converted back to absolute ones."""
     run_dir = tmp_path / "train"
-    _run([sys.executable, "-m", "lerobot.scripts.lerobot_train", "--policy.type=act_lvtg",
-          "--policy.tactile_mode=raw", "--policy.device=cpu", "--policy.push_to_hub=false",
-          "--policy.pretrained_backbone_weights=null", "--policy.n_encoder_layers=1", "--policy.n_decoder_layers=1",
-          "--policy.n_vae_encoder_layers=1", "--policy.dim_model=32", "--policy.n_heads=2",
-          "--policy.dim_feedforward=64", "--policy.latent_dim=8", "--policy.chunk_size=5",
-          "--policy.n_action_steps=5", "--dataset.repo_id=local/lvtg_sim_test", f"--dataset.root={sim_dataset}",
-          "--num_workers=0", "--batch_size=2", "--steps=2", "--save_freq=2", "--wandb.enable=false",
-          f"--output_dir={run_dir}"], tmp_path)  # fmt: skip
+    _run([sys.executable, "-m", "lerobot.scripts.lerobot_train",
+          f"--config_path={REPO_ROOT / 'configs' / 'policy' / 'act_lvtg_raw_cpu.json'}",
+          "--policy.dim_model=32", "--policy.n_heads=2", "--policy.dim_feedforward=64", "--policy.latent_dim=8",
+          '--policy.relative_action_joints=["gripper"]',
+          "--dataset.repo_id=local/lvtg_sim_test", f"--dataset.root={sim_dataset}",
+          "--batch_size=2", "--steps=2", "--save_freq=2", f"--output_dir={run_dir}"], tmp_path)  # fmt: skip
     ckpt = run_dir / "checkpoints" / "last" / "pretrained_model"
+    saved = json.loads((ckpt / "config.json").read_text())
+    assert (saved["temporal_ensemble_coeff"], saved["n_action_steps"]) == (0.01, 1)
+    assert saved["relative_action_joints"] == ["gripper"]
     eval_dir = tmp_path / "eval"
     _run([sys.executable, "-m", "lerobot.scripts.lerobot_eval", f"--policy.path={ckpt}", "--policy.device=cpu",
           "--env.type=lvtg_sim", "--env.task=fragile_grasp", "--env.image_size=32", "--env.episode_length=20",
@@ -350,7 +354,32 @@ def test_lerobot_eval_runs_a_tiny_act_lvtg_checkpoint(sim_dataset, tmp_path):
           "--n_episodes=2", f"--output_path={out_json}"], tmp_path)  # fmt: skip
     metrics = json.loads(out_json.read_text())
     assert metrics["episodes"] == 2 and len(metrics["per_episode"]) == 2
-    assert {"completion_rate", "duration_s", "slip_count", "damage_count", "efficiency"} <= set(metrics)
+    assert {"completion_rate", "completion_ci95", "duration_s", "slip_count", "damage_count"} <= set(metrics)
+    # In process, the same evaluation: one chunk is predicted per control step, and ensembled.
+    from lerobot.configs.policies import PreTrainedConfig
+
+    from lerobot_lvtg.policies.act_lvtg.modeling_act_lvtg import ACTLVTGPolicy
+    from lerobot_lvtg.scripts.lvtg_sim_eval import SimEvalConfig, evaluate_policy
+
+    policy_cfg = PreTrainedConfig.from_pretrained(ckpt)
+    policy_cfg.pretrained_path = ckpt
+    cfg = SimEvalConfig(env=LVTGSimEnvConfig(task="fragile_grasp", image_size=32, episode_length=20), n_episodes=1)
+    cfg.policy, cfg.controller = policy_cfg, "policy"
+    calls = []
+    original = ACTLVTGPolicy.predict_action_chunk
+    ensembled = []
+
+    def counting(self, batch):
+        calls.append(1)
+        ensembled.append(getattr(self, "temporal_ensembler", None) is not None)
+        return original(self, batch)
+
+    ACTLVTGPolicy.predict_action_chunk = counting
+    try:
+        results = evaluate_policy(cfg, [5])
+    finally:
+        ACTLVTGPolicy.predict_action_chunk = original
+    assert len(calls) == results[0].steps and all(ensembled)
 
 
 def test_teleop_without_its_robot_names_the_id(tmp_path):
