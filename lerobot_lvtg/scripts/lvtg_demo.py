@@ -47,7 +47,9 @@ from lerobot.configs import parser
 from lerobot.utils.utils import init_logging
 
 from lerobot_lvtg.policies.act_lvtg.evaluation import evaluate_policy_offline
+from lerobot_lvtg.utils.errors import OutputExistsError, command
 from lerobot_lvtg.utils.io import write_json_atomic, write_text_atomic
+from lerobot_lvtg.utils.paths import replace_dir
 
 VARIANTS = {"vision": "ACT (vision-only)", "raw": "+Tactile, no pretraining", "pretrained": "+Pretraining"}
 # Demo variant name -> act_lvtg tactile_mode in the sim protocol.
@@ -193,19 +195,28 @@ def _table(results: dict) -> str:
 def demo(cfg: DemoConfig) -> dict:
     """Run the pipeline (see the module docstring) and return the results dict."""
     start = time.monotonic()
-    out = Path(cfg.output_dir)
-    if out.exists():
-        # A previous demo run (marked) is replaced, so `make demo` can be rerun; anything else is kept.
-        if not (cfg.overwrite or (out / DEMO_MARKER).is_file()):
-            raise FileExistsError(f"{out} exists; pass --overwrite=true or another --output_dir.")
-        shutil.rmtree(out)
-    out.mkdir(parents=True)
-    (out / DEMO_MARKER).write_text("written by lvtg-demo; the folder is replaced by the next run\n")
-    logs = out / "logs"
-    logs.mkdir()
-    if cfg.data == "sim":
-        return _demo_sim(cfg, out, logs, start)
-    return _demo_synthetic(cfg, out, logs, start)
+    final = Path(cfg.output_dir)
+    # A previous demo run (marked) is replaced, so `make demo` can be rerun; anything else is kept.
+    if final.exists() and not (cfg.overwrite or (final / DEMO_MARKER).is_file()):
+        raise OutputExistsError(
+            f"`output_dir` {final} exists; pass --overwrite=true or another --output_dir."
+        )
+    # The run is built in a sibling folder and replaces the old one only once complete.
+    final.parent.mkdir(parents=True, exist_ok=True)
+    out = final.with_name(f".{final.name}.tmp-{os.getpid()}")
+    shutil.rmtree(out, ignore_errors=True)
+    out.mkdir()
+    try:
+        (out / DEMO_MARKER).write_text("written by lvtg-demo; the folder is replaced by the next run\n")
+        logs = out / "logs"
+        logs.mkdir()
+        results = (_demo_sim if cfg.data == "sim" else _demo_synthetic)(cfg, out, logs, start)
+        replace_dir(out, final)
+    except BaseException:
+        shutil.rmtree(out, ignore_errors=True)
+        raise
+    _progress(f"done; results in {final / 'demo_results.json'}", start)
+    return results
 
 
 def _sim_budget(cfg: DemoConfig):
@@ -270,7 +281,6 @@ def _demo_sim(cfg: DemoConfig, out: Path, logs: Path, start: float) -> dict:
     print(table)
     print()
     print(note)
-    _progress(f"done; results in {out / 'demo_results.json'}", start)
     return results_out
 
 
@@ -341,10 +351,10 @@ def _demo_synthetic(cfg: DemoConfig, out: Path, logs: Path, start: float) -> dic
     write_json_atomic(out / "demo_results.json", results, default=str)
     print()
     print(_table(results))
-    _progress(f"done; results in {out / 'demo_results.json'}", start)
     return results
 
 
+@command("lvtg-demo")
 def main():
     init_logging()
     logging.getLogger().setLevel(logging.WARNING)  # the stages log to <output_dir>/logs

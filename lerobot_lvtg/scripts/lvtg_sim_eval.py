@@ -26,7 +26,9 @@ from lerobot.configs.policies import PreTrainedConfig
 from lerobot.utils.utils import init_logging
 
 from lerobot_lvtg.sim.configuration_lvtg_sim import LVTGSimEnvConfig
+from lerobot_lvtg.utils.errors import command
 from lerobot_lvtg.utils.io import write_json_atomic
+from lerobot_lvtg.utils.paths import require_local_or_hub_path, require_safetensors_file
 
 CONTROLLERS = ("policy", "expert", "blind")
 
@@ -49,6 +51,7 @@ class SimEvalConfig:
     def __post_init__(self):
         policy_path = parser.get_path_arg("policy")
         if policy_path:
+            require_local_or_hub_path(policy_path, "policy.path")
             cli_overrides = parser.get_cli_overrides("policy") or []
             self.policy = PreTrainedConfig.from_pretrained(policy_path, cli_overrides=cli_overrides)
             self.policy.pretrained_path = Path(policy_path)
@@ -121,6 +124,9 @@ def evaluate_policy(cfg: SimEvalConfig, seeds) -> list:
     from lerobot_lvtg.sim.env import LVTGSimEnv
     from lerobot_lvtg.sim.rollout import EpisodeResult
 
+    weights = Path(cfg.policy.pretrained_path) / "model.safetensors"
+    if weights.parent.is_dir():
+        require_safetensors_file(weights, "policy.path")
     policy = make_policy(cfg=cfg.policy, env_cfg=cfg.env)
     policy.eval()
     pre, post = make_pre_post_processors(
@@ -192,10 +198,15 @@ def run(cfg: SimEvalConfig) -> dict:
 
 
 @parser.wrap()
-def main(cfg: SimEvalConfig) -> None:
+def sim_eval_cli(cfg: SimEvalConfig) -> None:
     init_logging()
     logging.info("evaluating %s on lvtg_sim/%s", cfg.controller, cfg.env.task)
     run(cfg)
+
+
+@command("lvtg-sim-eval")
+def main() -> None:
+    sim_eval_cli()
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ from collections.abc import Iterator
 import lerobot.scripts.lerobot_train as lerobot_train
 
 from lerobot_lvtg.datasets.in_memory import wrap_in_memory
+from lerobot_lvtg.utils.errors import command
 
 
 @contextlib.contextmanager
@@ -39,6 +40,7 @@ def datasets_in_memory() -> Iterator[None]:
         lerobot_train.make_train_eval_datasets = original
 
 
+@command("lvtg-train")
 def main() -> None:
     with datasets_in_memory():
         lerobot_train.main()

@@ -196,3 +196,21 @@ def test_action_keys_untouched(raw_policy):
     batch = random_batch()
     loss, parts = policy.forward(batch)
     assert set(parts) == {"l1_loss", "kld_loss"} and batch[ACTION].shape == (3, 5, 7)
+
+
+def test_raw_fingers_share_one_backbone_pass_in_eval_mode_with_the_same_tokens():
+    """Eval mode batches the two fingers through the shared backbone; the tokens equal per-finger passes."""
+    from lerobot_lvtg.policies.act_lvtg.modeling_act_lvtg import ACTLVTG
+
+    torch.manual_seed(0)
+    model = ACTLVTG(tiny_lvtg_config(tactile_mode="raw"))
+    branch = model.tactile_branch
+    branch.train()
+    batch = random_batch(batch_size=3)
+    branch(batch)  # accumulates input statistics and batch-norm running statistics
+    branch.eval()
+    tokens, _, _ = branch(batch)
+    xs = [branch.input_norm[i](batch[k]) for i, k in enumerate(branch.keys)]
+    separate = [branch.backbones[0](x)["feature_map"] for x in xs]
+    expected = torch.cat([branch.proj(f.mean(dim=(2, 3), keepdim=True)).flatten(1)[None] for f in separate])
+    torch.testing.assert_close(tokens, expected, atol=1e-5, rtol=1e-5)

@@ -17,8 +17,10 @@ What changes from upstream `lerobot/policies/act/modeling_act.py` (v0.6.1), whic
     - "feature_map" adds, per tactile stream, its h*w layer-4 cells (e.g. 15*20 = 300 at 480x640).
   Pooled is the default: it is the paper's design and keeps attention cost independent of the tactile
   resolution (300 extra tokens per finger at 480x640 would triple the encoder sequence).
-* `ACTLVTGPolicy(ACTPolicy)` only swaps the model; `forward`, `select_action`, `predict_action_chunk`
-  and `get_optim_params` are ACT's (a frozen encoder has no trainable parameters, so it gets no LR group).
+* `ACTLVTGPolicy(ACTPolicy)` swaps the model and, with `relative_action_joints`, wraps ACT's `forward`
+  and `predict_action_chunk` to train on state-relative targets and hand out absolute ones
+  (`relative_actions.py`); `select_action` (queue or temporal ensembling) and `get_optim_params` are ACT's
+  (a frozen encoder has no trainable parameters, so it gets no LR group).
 """
 
 from __future__ import annotations
@@ -138,12 +140,20 @@ class RawTactileTokens(nn.Module):
         if self.feature_map_tokens:
             self.pos_2d = ACTSinusoidalPositionEmbedding2d(config.dim_model // 2)
 
+    def _feature_maps(self, xs: list[Tensor]) -> list[Tensor]:
+        """Layer-4 maps of every stream. In eval mode, fingers of one size that share the backbone go
+        through it as one batch (same result: the batch norms use their running statistics); in training
+        each stream is its own batch, so the batch-norm statistics stay per finger."""
+        shared = len(self.backbones) == 1
+        if shared and not self.training and len(xs) > 1 and len({x.shape for x in xs}) == 1:
+            return list(self.backbones[0](torch.cat(xs))["feature_map"].chunk(len(xs)))
+        return [self.backbones[min(i, len(self.backbones) - 1)](x)["feature_map"] for i, x in enumerate(xs)]
+
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
         """Tokens (T, B, D), their positional embeddings (T, 1, D) and which are tactile (T,) bool."""
         tokens, pos = [], []
-        for i, key in enumerate(self.keys):
-            x = self.input_norm[i](batch[key])  # (B, 3, H, W), each stream at its own size
-            fmap = self.backbones[min(i, len(self.backbones) - 1)](x)["feature_map"]  # (B, C, h, w)
+        xs = [self.input_norm[i](batch[key]) for i, key in enumerate(self.keys)]  # (B, 3, H_k, W_k) each
+        for i, fmap in enumerate(self._feature_maps(xs)):  # (B, C, h, w)
             key_pos = self.key_embed.weight[i][None, None]  # (1, 1, D)
             if self.feature_map_tokens:
                 cells = einops.rearrange(self.proj(fmap), "b d h w -> (h w) b d")
@@ -263,6 +273,9 @@ def load_tactile_encoder(config: ACTLVTGConfig) -> nn.Module:
             "without fetching it; its config.json was edited or written by other code."
         )
     else:
+        from lerobot_lvtg.utils.paths import require_local_or_hub_path
+
+        require_local_or_hub_path(config.tactile_encoder_path, "tactile_encoder_path")
         logger.info("Loading the frozen LVTG encoder from %s", config.tactile_encoder_path)
         encoder = LVTGEncoder.from_pretrained(config.tactile_encoder_path)
         config.tactile_encoder_config = encoder.config.to_dict()
