@@ -11,7 +11,8 @@ Whatever it shows is reported as is.
 
     python benchmarks/bench_sim_protocol.py                 # preset "smoke": pipeline check, minutes
     python benchmarks/bench_sim_protocol.py --preset small  # ~ the README's small-budget table
-    python benchmarks/bench_sim_protocol.py --preset cpu    # fragile_grasp at what 2 CPU cores train in ~1 h
+    python benchmarks/bench_sim_protocol.py --preset cpu    # fragile_grasp on 2 CPU cores, < 2 h
+    python benchmarks/bench_sim_protocol.py --preset gpu    # fragile_grasp on one H100-class GPU, ~8 min
     python benchmarks/bench_sim_protocol.py --preset full   # the benchmark: 3 seeds, 200 demos, 50 evals
 """
 
@@ -43,6 +44,10 @@ PRESETS = {
     "small": {"demos": 20, "pretrain_steps": 200, "train_steps": 300, "eval_episodes": 20, "seeds": [0], "tasks": list(TASKS)},
     "cpu": {"demos": 40, "pretrain_steps": 600, "train_steps": 3000, "eval_episodes": 50, "seeds": [0],
             "tasks": ["fragile_grasp"], "curve_points": 3, "curve_episodes": 20},
+    # One task on one H100-class GPU in about 8 minutes (sim and rendering stay on the CPU cores): not yet run.
+    "gpu": {"demos": 60, "pretrain_steps": 600, "train_steps": 4000, "eval_episodes": 50, "seeds": [0],
+            "tasks": ["fragile_grasp"], "batch_size": 32, "pretrain_batch_size": 64, "device": "cuda",
+            "generate_workers": 8},
     "full": {"demos": 200, "pretrain_steps": 3000, "train_steps": 20000, "eval_episodes": 50, "seeds": [0, 1, 2],
                  "tasks": list(TASKS)},
 }  # fmt: skip
@@ -65,8 +70,8 @@ def main() -> None:
     )
     ap.add_argument("--execution_variants", nargs="*", choices=(*VARIANTS, *EXTRA_VARIANTS))
     ap.add_argument("--name", help="results file name (default: the preset, or 'custom' when overridden)")
-    ap.add_argument("--batch_size", type=int, default=8)
-    ap.add_argument("--device", default="cpu", help="torch device of the policies (e.g. cuda)")
+    ap.add_argument("--batch_size", type=int, help="policy batch size (default: the preset's, else 8)")
+    ap.add_argument("--device", help="torch device of the policies (default: the preset's, else cpu)")
     ap.add_argument("--work_dir", type=Path, help="keep datasets and checkpoints here (default: a temp dir)")
     args = ap.parse_args()
     p = dict(PRESETS[args.preset])
@@ -87,7 +92,10 @@ def main() -> None:
         )
         overridden = True
     name = args.name or ("custom" if overridden else args.preset)
-    budget = ProtocolBudget(**p, batch_size=args.batch_size, device=args.device)
+    for key in ("batch_size", "device"):
+        if getattr(args, key) is not None:
+            p[key] = getattr(args, key)
+    budget = ProtocolBudget(**p)
     p["heldout_demos"] = budget.heldout_demos
     work = args.work_dir or Path(tempfile.mkdtemp(prefix="lvtg_sim_protocol_"))
     log = work / "protocol.log"
@@ -101,13 +109,13 @@ def main() -> None:
         md += execution_table(results, budget)
     wall = time.perf_counter() - t0
     header = (f"lvtg_sim protocol, budget {name!r}: {p['demos']} demos/task, encoder {p['pretrain_steps']} "
-              f"steps, policies {p['train_steps']} steps (batch {args.batch_size}), {p['eval_episodes']} eval "
+              f"steps, policies {p['train_steps']} steps (batch {budget.batch_size}), {p['eval_episodes']} eval "
               f"episodes, seeds {p['seeds']}; wall {wall / 60:.1f} min on {os.cpu_count()} CPU cores")  # fmt: skip
     print(header)
     print(md)
     payload = {
         "command": "python benchmarks/bench_sim_protocol.py " + " ".join(sys.argv[1:]),
-        "preset": name, "budget": p, "batch_size": args.batch_size, "policy_args": budget.policy_args(),
+        "preset": name, "budget": p, "batch_size": budget.batch_size, "policy_args": budget.policy_args(),
         "summary": summary, "offline_summary": offline_summary, "per_seed": {t: {str(s): r for s, r in v.items()} for t, v in results.items()},
         "wall_s": wall, "table_markdown": md, "header": header,
     }  # fmt: skip
