@@ -21,12 +21,19 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e ".[test]"
 	@touch $(STAMP)
 
-# Mesa's software OpenGL for headless MuJoCo rendering (the simulated benchmark), from Debian's packages.
+# System libraries from Debian's packages: Mesa's software OpenGL for headless MuJoCo rendering (the simulated
+# benchmark), and FFmpeg 5.1's shared libraries, which torchcodec loads to decode LeRobot's videos (without
+# them LeRobot falls back to pyav and logs a traceback per FFmpeg version it tried).
+GL_PACKAGES := libosmesa6 libegl1 libgl1-mesa-dri
+FFMPEG_PACKAGES := libavutil57 libavcodec59 libavformat59 libavdevice59 libavfilter8 libswscale6 libswresample4
 sysdeps:
-	@if ! ldconfig -p | grep -q libOSMesa.so; then \
+	@missing=""; \
+	ldconfig -p | grep -q libOSMesa.so || missing="$(GL_PACKAGES)"; \
+	ldconfig -p | grep -q 'libavutil.so.57 ' || missing="$$missing $(FFMPEG_PACKAGES)"; \
+	if [ -n "$$missing" ]; then \
 		if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
-			apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libosmesa6 libegl1 libgl1-mesa-dri >/dev/null; \
-		else echo "warning: libosmesa6 missing; install it (apt-get install libosmesa6) for the simulated benchmark"; fi; \
+			apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null; \
+		else echo "warning: missing system packages; install them with: apt-get install $$missing"; fi; \
 	fi
 
 setup: sysdeps $(STAMP)
