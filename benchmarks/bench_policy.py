@@ -47,6 +47,10 @@ def _features(args, tactile_as_cameras: bool, with_tactile: bool):
     from lerobot.utils.constants import ACTION, OBS_STATE
 
     image = PolicyFeature(type=FeatureType.VISUAL, shape=(3, args.height, args.width))
+    tactile = PolicyFeature(
+        type=FeatureType.VISUAL,
+        shape=(3, args.tactile_height or args.height, args.tactile_width or args.width),
+    )
     features = {
         "observation.images.front": image,
         OBS_STATE: PolicyFeature(type=FeatureType.STATE, shape=(7,)),
@@ -55,7 +59,7 @@ def _features(args, tactile_as_cameras: bool, with_tactile: bool):
         # Plain ACT would see the tactile streams under non-tactile names (as extra cameras).
         prefix = "observation.images.cam_" if tactile_as_cameras else "observation.images."
         for finger in ("tactile_left", "tactile_right"):
-            features[prefix + finger] = image
+            features[prefix + finger] = tactile
     return features, {ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(7,))}
 
 
@@ -220,10 +224,15 @@ def main() -> None:
     p.add_argument("--batch_size", type=int, default=8)
     p.add_argument("--height", type=int, default=96)
     p.add_argument("--width", type=int, default=128)
+    p.add_argument("--tactile_height", type=int, help="tactile image height (default: --height)")
+    p.add_argument(
+        "--tactile_width", type=int, help="tactile image width (default: --width); the sim's: 48x64"
+    )
     p.add_argument("--dim_model", type=int, default=128)
     p.add_argument("--chunk_size", type=int, default=48)
     p.add_argument("--rounds", type=int, default=8, help="timed rounds (each runs every case once)")
     p.add_argument("--warmup", type=int, default=1)
+    p.add_argument("--output", type=Path, default=RESULTS, help="results JSON (default results/policy.json)")
     p.add_argument("--skip_memory", action="store_true", help="skip the per-case peak-memory subprocesses")
     p.add_argument("--case", help=argparse.SUPPRESS)
     p.add_argument("--tmp", help=argparse.SUPPRESS)
@@ -240,7 +249,11 @@ def main() -> None:
                 memory[name] = {"peak_memory_mb": float("nan")}
                 continue
             cmd = [sys.executable, __file__, f"--case={name}"]
-            cmd += [f"--{k}={v}" for k, v in vars(args).items() if k not in ("case", "skip_memory")]
+            cmd += [
+                f"--{k}={v}"
+                for k, v in vars(args).items()
+                if k not in ("case", "skip_memory") and v is not None
+            ]
             env = {**os.environ, "HF_HUB_OFFLINE": "1"}
             out = subprocess.run(cmd, capture_output=True, text=True, env=env)
             if out.returncode != 0:
@@ -255,7 +268,8 @@ def main() -> None:
     same = {stat: results["act (RGB + tactile as cameras)"][f"step_s_{stat}"] for stat in ("median", "min")}
     print(
         f"\nact_lvtg vs LeRobot act, {args.device}, {args.threads} threads, batch {args.batch_size}, "
-        f"{args.height}x{args.width} images (RGB + 2 tactile), dim_model {args.dim_model}, chunk {args.chunk_size}, "
+        f"{args.height}x{args.width} RGB + 2 tactile {args.tactile_height or args.height}x"
+        f"{args.tactile_width or args.width}, dim_model {args.dim_model}, chunk {args.chunk_size}, "
         f"{args.rounds} interleaved rounds"
     )
     print(f"{'configuration':<32}{'step s':>8}{'x act':>7}{'x act+cams':>11}{'(min: x act':>12}{'x act+cams)':>12}"
@@ -282,8 +296,8 @@ def main() -> None:
                "targets": targets}  # fmt: skip
     from lerobot_lvtg.utils.io import write_json_atomic
 
-    write_json_atomic(RESULTS, payload)
-    print(f"wrote {RESULTS}")
+    write_json_atomic(args.output, payload)
+    print(f"wrote {args.output}")
 
 
 if __name__ == "__main__":
