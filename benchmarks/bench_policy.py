@@ -292,7 +292,7 @@ def main() -> None:
     }
     for target, ok in targets.items():
         print(f"target {target}: {'met' if ok else 'NOT met'}")
-    payload = {"settings": {k: v for k, v in vars(args).items() if k not in ("case", "tmp", "skip_memory")}, "results": results,
+    payload = {"settings": {k: v for k, v in vars(args).items() if k not in ("case", "tmp", "skip_memory", "output")}, "results": results,
                "targets": targets}  # fmt: skip
     from lerobot_lvtg.utils.io import write_json_atomic
 
