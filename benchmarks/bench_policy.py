@@ -6,7 +6,7 @@ ordinary cameras (the same number of image streams as `act_lvtg` with touch). Ea
 its own subprocess for the peak memory (resident on CPU, allocated on CUDA); the timings interleave every
 configuration round-robin in one process, so load from other processes hits all of them alike.
 
-Targets (issue 6): `pretrained` <= 1.3x the step time of `act` with the same number of image streams (the
+Targets: `pretrained` <= 1.3x the step time of `act` with the same number of image streams (the
 encoder is frozen: no backward through it), and `pretrained` with the feature cache
 (`tactile_cache_features`, steady state once every frame was seen) <= 1.0x vision-only `act`.
 

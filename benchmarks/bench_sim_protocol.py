@@ -1,4 +1,4 @@
-"""The paper's protocol, end to end on the simulated LVTG tasks (issue 7, "The paper's table, measured").
+"""The paper's protocol, end to end on the simulated LVTG tasks.
 
 A thin CLI over `lerobot_lvtg.sim.protocol`: for every task and seed, generate expert demos
 (`lvtg-sim-generate`), pretrain the visuo-tactile encoder on them (`lvtg-pretrain`), train the three

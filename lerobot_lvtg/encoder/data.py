@@ -343,10 +343,6 @@ class PairAugment:
         self.cfg, self.config = cfg, config
         self.generator = torch.Generator().manual_seed(seed + 7)
 
-    @property
-    def augments_visual(self) -> bool:
-        return self.cfg.enable and self.cfg.visual
-
     def __call__(self, batch: dict[str, Tensor], rank: int = 0, world_size: int = 1) -> dict[str, Tensor]:
         if not self.cfg.enable:
             return batch

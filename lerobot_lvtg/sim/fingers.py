@@ -4,7 +4,7 @@ The real sensor is a camera with a fisheye lens looking at a gel lit from its bo
 finger reproduces that image formation, so that the package's calibration file, rectifier and enhancement
 run on sim frames exactly as on real ones:
 
-1. *Indentation* (the "band" method of shared/SIM_NOTES.md section 3): an orthographic depth camera behind
+1. *Indentation* (a "band" method): an orthographic depth camera behind
    the gel gives the contact *shape* (the parts of the object within a thin band of the gel surface), and
    the pad's normal force gives its *magnitude*, ``delta0 = c * sqrt(F)`` measured from the deepest point.
    Shear (the object pulling along the pad) drags the imprint along with the gel surface.

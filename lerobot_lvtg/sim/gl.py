@@ -20,7 +20,7 @@ def ensure_gl_backend() -> str:
     """Set MUJOCO_GL (and LP_NUM_THREADS) if unset; call before the first `import mujoco`. Returns MUJOCO_GL."""
     if not os.environ.get("MUJOCO_GL"):
         os.environ["MUJOCO_GL"] = default_gl_backend()
-    # llvmpipe without its worker threads is fastest for the sim's small (<= 128 px) images
-    # (shared/SIM_NOTES.md section 1: +35% env throughput); a user's setting wins.
+    # llvmpipe without its worker threads is fastest for the sim's small (<= 128 px) images (measured +35 %
+    # env throughput); a user's setting wins.
     os.environ.setdefault("LP_NUM_THREADS", "0")
     return os.environ["MUJOCO_GL"]

@@ -7,13 +7,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from lerobot_lvtg.sim.gl import ensure_gl_backend
-from lerobot_lvtg.sim.scene import HAND_START_Z, ObjectSpec, build_scene_xml
+from lerobot_lvtg.sim.scene import ObjectSpec, build_scene_xml
 
 ensure_gl_backend()  # before MuJoCo picks its OpenGL platform at import
 
 import mujoco  # noqa: E402
 
-CONTROL_DT = 0.04  # 25 Hz control
 SUBSTEPS = 20  # 500 Hz physics (timestep 0.002 in the MJCF)
 
 
@@ -131,8 +130,3 @@ class Physics:
 
     def forward(self) -> None:
         mujoco.mj_forward(self.model, self.data)
-
-
-def hand_z_for_world(z_world: float, offset: float) -> float:
-    """The hand_z joint value that puts a hand-frame point at height `offset` below the hand at `z_world`."""
-    return z_world - offset - HAND_START_Z

@@ -1,4 +1,4 @@
-"""The paper's protocol on the simulated tasks, as a library (issue 7, "The paper's table, measured").
+"""The paper's protocol on the simulated tasks, as a library.
 
 For every task and seed: generate expert demos (`lvtg-sim-generate`), pretrain the visuo-tactile encoder on
 them (`lvtg-pretrain`), train the `act_lvtg` variants with identical data, steps and batch size
@@ -11,7 +11,7 @@ is also scored offline on held-out expert demos (generated with the training one
 action error per dimension, and the same with the tactile tokens shuffled across the batch. A gripper error
 that rises when touch is shuffled is a policy that reads touch.
 
-Used by `benchmarks/bench_sim_protocol.py` (presets "smoke", "small", "full") and by `lvtg-demo --data=sim`
+Used by `benchmarks/bench_sim_protocol.py` (presets "smoke", "small", "cpu", "gpu", "full") and by `lvtg-demo --data=sim`
 (a small budget). API:
 
 - `ProtocolBudget`: demos, steps, episodes, seeds, tasks, variants.

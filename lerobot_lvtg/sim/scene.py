@@ -2,8 +2,7 @@
 
 Each finger is a stiff position-servoed *motor* slide carrying a spring *flex* slide (the soft gel pad and
 finger compliance, whose deflection no encoder measures), so that the grip force
-``F = k_flex * deflection`` cannot be inferred from the motor position and the action: only touch sees it
-(shared/SIM_NOTES.md section 6.4). Each finger carries an orthographic camera 15 mm behind its gel
+``F = k_flex * deflection`` cannot be inferred from the motor position and the action: only touch sees it. Each finger carries an orthographic camera 15 mm behind its gel
 surface, looking along the pad normal; the tactile renderer draws only geom group 0 (the world), so the
 finger (group 1) and the pad (group 2) do not occlude it.
 
@@ -28,7 +27,7 @@ HAND_START_Z = 0.16
 @dataclass(frozen=True)
 class ObjectSpec:
     """The task's object, compiled at its *largest* size (MuJoCo's BVH bounds are fixed at compile time;
-    resets may only shrink geoms, shared/SIM_NOTES.md pitfall 2)."""
+    resets may only shrink geoms: a geom grown past its compiled size misses contacts)."""
 
     kind: str  # "box" (free object on the table), "sponge" (held in the hand on a spring slide)
     half_size: tuple[float, float, float]

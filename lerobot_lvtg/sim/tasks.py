@@ -12,7 +12,7 @@ task               paper counterpart                           what only touch r
 =================  ==========================================  =====================================
 
 Each task samples its hidden parameters from the episode's generator, applies them to the compiled model
-(geoms are only ever shrunk below their compiled size, shared/SIM_NOTES.md pitfall 2), checks for damage
+(geoms are only ever shrunk below their compiled size: MuJoCo fixes collision bounds at compile time), checks for damage
 on every physics substep, and reports per-step events. The scripted experts and touch-blind baselines
 live in `lerobot_lvtg.sim.experts`.
 """

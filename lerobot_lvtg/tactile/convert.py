@@ -48,7 +48,6 @@ from lerobot_lvtg.utils.errors import OutputExistsError
 
 logger = logging.getLogger(__name__)
 # LeRobot's default image-stat quantiles (the stats columns already in the episode metadata say which).
-_STAT_NAMES = ("min", "max", "mean", "std", "count")
 
 
 class _FingerTransform:

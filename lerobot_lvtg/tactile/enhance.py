@@ -104,10 +104,6 @@ class TactileEnhancer:
         self._dark_offset = gain_ref + np.float32(0.5)
         self._bright_offset = gain_ref - np.float32(0.5)
 
-    def corrected_grey(self, current: np.ndarray) -> np.ndarray:
-        """I'_cur = grey(current) * W, float32 (H, W)."""
-        return cv2.cvtColor(current.astype(np.float32), cv2.COLOR_RGB2GRAY) * (self._gain_mask / self.gain)
-
     def __call__(self, current: np.ndarray) -> np.ndarray:
         """Enhance one rectified frame uint8 (H, W, 3) -> uint8 (H, W, 3); returns a new array."""
         if not isinstance(current, np.ndarray) or current.shape != self.shape or current.dtype != np.uint8:
