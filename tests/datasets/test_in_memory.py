@@ -34,8 +34,11 @@ def test_every_frame_equals_lerobot_dataset(synthetic_dataset, transform):
         synthetic_dataset.repo_id,
         root=synthetic_dataset.root,
         episodes=[1, 3, 4],  # a filtered dataset: rows and absolute indices differ
-        delta_timestamps={ACTION: [i / fps for i in range(6)], OBS_STATE: [-2 / fps, 0.0],
-                          TACTILE_LEFT_KEY: [-1 / fps, 0.0]},  # fmt: skip
+        delta_timestamps={
+            ACTION: [i / fps for i in range(6)],
+            OBS_STATE: [-2 / fps, 0.0],
+            TACTILE_LEFT_KEY: [-1 / fps, 0.0],
+        },  # fmt: skip
         image_transforms=transform,
     )
     memory = InMemoryLeRobotDataset(disk)

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import torch
+from act_lvtg_helpers import TINY
 from lerobot.configs.types import NormalizationMode
 from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 from lerobot.policies.factory import make_policy, make_pre_post_processors
@@ -18,8 +19,6 @@ from lerobot_lvtg.policies.act_lvtg.relative_actions import (
     resolve_relative_dims,
 )
 
-from act_lvtg_helpers import TINY
-
 
 def test_offset_statistics_match_a_direct_computation():
     rng = np.random.default_rng(0)
@@ -28,7 +27,11 @@ def test_offset_statistics_match_a_direct_computation():
     horizon = 5
     mean, std = offset_statistics(states, actions, dims=[0, 2], horizon=horizon)
     for k in range(horizon):
-        diffs = [a[t + k, [0, 2]] - s[t, [0, 2]] for s, a in zip(states, actions) for t in range(len(a) - k)]
+        diffs = [
+            a[t + k, [0, 2]] - s[t, [0, 2]]
+            for s, a in zip(states, actions, strict=True)
+            for t in range(len(a) - k)
+        ]
         np.testing.assert_allclose(mean[k], np.mean(diffs, 0), atol=1e-12)
         np.testing.assert_allclose(std[k], np.std(diffs, 0), atol=1e-12)
 
@@ -64,9 +67,9 @@ def test_codec_encodes_offsets_from_the_chunk_start_and_inverts(mode):
     raw_state = torch.randn(4, 2, generator=g)
     a_n, s_n = normalise(raw_actions, action_stats), normalise(raw_state, state_stats)
     encoded = codec.encode(a_n, s_n)
-    expected = (raw_actions[..., 1] - raw_state[:, None, 1] - torch.tensor([0.01, 0.02, 0.03])) / torch.tensor(
-        [0.1, 0.2, 0.3]
-    )
+    expected = (
+        raw_actions[..., 1] - raw_state[:, None, 1] - torch.tensor([0.01, 0.02, 0.03])
+    ) / torch.tensor([0.1, 0.2, 0.3])
     torch.testing.assert_close(encoded[..., 1], expected, atol=1e-5, rtol=1e-5)
     torch.testing.assert_close(encoded[..., 0], a_n[..., 0])  # the absolute dimension is untouched
     torch.testing.assert_close(codec.decode(encoded, s_n), a_n, atol=1e-5, rtol=1e-5)

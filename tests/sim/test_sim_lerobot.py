@@ -363,7 +363,9 @@ def test_lerobot_eval_runs_a_checkpoint_with_the_cpu_profiles_reactive_execution
 
     policy_cfg = PreTrainedConfig.from_pretrained(ckpt)
     policy_cfg.pretrained_path = ckpt
-    cfg = SimEvalConfig(env=LVTGSimEnvConfig(task="fragile_grasp", image_size=32, episode_length=20), n_episodes=1)
+    cfg = SimEvalConfig(
+        env=LVTGSimEnvConfig(task="fragile_grasp", image_size=32, episode_length=20), n_episodes=1
+    )
     cfg.policy, cfg.controller = policy_cfg, "policy"
     calls = []
     original = ACTLVTGPolicy.predict_action_chunk
