@@ -43,7 +43,8 @@ PRESETS = {
               "heldout_demos": 2, "curve_points": 2, "curve_episodes": 1},
     "small": {"demos": 20, "pretrain_steps": 200, "train_steps": 300, "eval_episodes": 20, "seeds": [0], "tasks": list(TASKS)},
     "cpu": {"demos": 40, "pretrain_steps": 600, "train_steps": 3000, "eval_episodes": 50, "seeds": [0],
-            "tasks": ["fragile_grasp"], "curve_points": 3, "curve_episodes": 20},
+            "tasks": ["fragile_grasp"], "curve_points": 3, "curve_episodes": 20,
+            "execution_modes": ["steps:1", "steps:5"], "execution_variants": ["raw"]},
     # One task on one H100-class GPU in about 8 minutes (sim and rendering stay on the CPU cores): not yet run.
     "gpu": {"demos": 60, "pretrain_steps": 600, "train_steps": 4000, "eval_episodes": 50, "seeds": [0],
             "tasks": ["fragile_grasp"], "batch_size": 32, "pretrain_batch_size": 64, "device": "cuda",
@@ -103,7 +104,8 @@ def main() -> None:
     results = run_protocol(budget, work, log)
     summary, offline_summary, md = protocol_tables(results, budget)
     md += "\n\nLearning curves (closed loop and held-out gripper error per checkpoint):\n\n"
-    md += learning_curve_table(results, budget)
+    curves_md = learning_curve_table(results, budget)
+    md += curves_md
     if budget.execution_modes:
         md += "\n\nExecution of the final policies (ACT's temporal ensembling or n actions per chunk):\n\n"
         md += execution_table(results, budget)
@@ -117,7 +119,7 @@ def main() -> None:
         "command": "python benchmarks/bench_sim_protocol.py " + " ".join(sys.argv[1:]),
         "preset": name, "budget": p, "batch_size": budget.batch_size, "policy_args": budget.policy_args(),
         "summary": summary, "offline_summary": offline_summary, "per_seed": {t: {str(s): r for s, r in v.items()} for t, v in results.items()},
-        "wall_s": wall, "table_markdown": md, "header": header,
+        "wall_s": wall, "table_markdown": md, "learning_curve_markdown": curves_md, "header": header,
     }  # fmt: skip
     RESULTS.mkdir(parents=True, exist_ok=True)
     # NaN (no successful episode) is written as null: JSON has no NaN.

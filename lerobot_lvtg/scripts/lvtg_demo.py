@@ -236,6 +236,45 @@ def _sim_budget(cfg: DemoConfig):
     )
 
 
+# The benchmark's latest cpu-preset results, in a source checkout (absent from an installed wheel).
+BENCHMARK_RESULTS = Path(__file__).resolve().parents[2] / "benchmarks" / "results" / "sim_protocol_cpu.json"
+
+
+def _sim_verdict(summary: dict, task: str, budget) -> str:
+    """Whether a learned policy beat the best blind constant (Wilson 95 % intervals apart), and if not,
+    the benchmark's measured learning curve and the command that reaches further."""
+    blind = summary[task]["blind"]["completion_pooled"]
+    beaten = [
+        v for v in budget.variants
+        if summary[task][v]["completion_pooled"]["ci95"][0] > blind["ci95"][1]
+    ]  # fmt: skip
+    if beaten:
+        return (
+            f"A learned policy completes the task above the best blind constant at this budget: {beaten} "
+            f"(Wilson 95 % intervals apart; blind {blind['rate']:.2f} [{blind['ci95'][0]:.2f}, "
+            f"{blind['ci95'][1]:.2f}])."
+        )
+    lines = [
+        f"No learned policy completes the task above the best blind constant at this budget "
+        f"({budget.train_steps} policy steps on {budget.demos} demos, {budget.eval_episodes} episodes): the "
+        "table shows the pipeline running end to end, not how the variants compare."
+    ]
+    if BENCHMARK_RESULTS.is_file():
+        bench = json.loads(BENCHMARK_RESULTS.read_text())
+        lines += [
+            f"The benchmark's measured learning curve ({bench['command']}, {bench['wall_s'] / 60:.0f} min on "
+            "2 CPU cores):",
+            "",
+            bench.get("learning_curve_markdown")
+            or bench["table_markdown"].split("Learning curves")[-1].split(":", 1)[-1].strip(),
+        ]
+    else:
+        lines.append(
+            "The benchmark measures it: python benchmarks/bench_sim_protocol.py --preset cpu (< 2 h)."
+        )
+    return "\n".join(lines)
+
+
 def _demo_sim(cfg: DemoConfig, out: Path, logs: Path, start: float) -> dict:
     """The paper's protocol on one sim task, small budget; prints and writes the paper-style table."""
     from lerobot_lvtg.sim.protocol import protocol_tables, run_protocol
@@ -256,12 +295,7 @@ def _demo_sim(cfg: DemoConfig, out: Path, logs: Path, start: float) -> dict:
         f"{budget.eval_episodes} evaluation episodes, seed {cfg.seed}; wall {elapsed / 60:.1f} min on "
         f"{os.cpu_count()} CPU cores"
     )
-    note = (
-        "This budget is far too small for the policies to learn the task: the table shows that the pipeline "
-        "runs end to end, not how the variants compare. The benchmark measures that: python "
-        "benchmarks/bench_sim_protocol.py --preset cpu (fragile_grasp, 40 demos, 2,000 policy steps) or "
-        "--preset full (3 tasks, 200 demos, 20,000 policy steps, 50 episodes, 3 seeds)."
-    )
+    note = _sim_verdict(summary, cfg.sim_task, budget)
     results_out = {
         "data": "sim",
         "config": {k: str(v) for k, v in asdict(cfg).items()},
