@@ -67,7 +67,9 @@ def test_demo_sim_prints_the_papers_table(tmp_path, monkeypatch, capsys):
         line.split("|")[2].strip() for line in printed.splitlines() if line.startswith("| fragile_grasp |")
     }
     assert rows == {"ACT (vision)", "expert (touch)", "best blind constant"}
-    assert "too small for the policies to learn" in printed and "--preset full" in printed
+    # Two policy steps learn nothing: the demo says so and points at the benchmark that measures it.
+    assert "No learned policy completes the task above the best blind constant" in printed
+    assert "--preset cpu" in printed
     offline_rows = [
         line for line in printed.splitlines() if line.startswith("| fragile_grasp | ACT (vision) |")
     ]
