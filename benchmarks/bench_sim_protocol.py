@@ -73,6 +73,7 @@ def main() -> None:
     ap.add_argument("--name", help="results file name (default: the preset, or 'custom' when overridden)")
     ap.add_argument("--batch_size", type=int, help="policy batch size (default: the preset's, else 8)")
     ap.add_argument("--device", help="torch device of the policies (default: the preset's, else cpu)")
+    ap.add_argument("--reuse", action="store_true", help="skip stages whose outputs exist in --work_dir")
     ap.add_argument("--work_dir", type=Path, help="keep datasets and checkpoints here (default: a temp dir)")
     args = ap.parse_args()
     p = dict(PRESETS[args.preset])
@@ -93,6 +94,7 @@ def main() -> None:
         )
         overridden = True
     name = args.name or ("custom" if overridden else args.preset)
+    p["reuse"] = args.reuse
     for key in ("batch_size", "device"):
         if getattr(args, key) is not None:
             p[key] = getattr(args, key)

@@ -91,6 +91,8 @@ class ProtocolBudget:
         blind_tune_episodes: Episodes per candidate when tuning the blind constant; None = max(10,
             eval_episodes).
         generate_workers: `lvtg-sim-generate` processes.
+        reuse: Skip every stage whose output already exists in the work folder (an interrupted run, or
+            another variant on the same demos and encoder); the outputs must come from the same budget.
         device: Torch device of the policies' training and evaluation ("cpu", "cuda").
         temporal_ensemble_coeff: ACT's temporal ensembling (a fresh chunk every control step, averaged
             with the earlier chunks' predictions for this step); None executes `n_action_steps` open loop.
@@ -121,6 +123,7 @@ class ProtocolBudget:
     pretrain_lr: float = 1e-3
     blind_tune_episodes: int | None = None
     generate_workers: int = 2
+    reuse: bool = False
     device: str = "cpu"
     temporal_ensemble_coeff: float | None = 0.01
     n_action_steps: int = 1
@@ -194,8 +197,15 @@ def execution_args(mode: str) -> list[str]:
     raise ValueError(f"execution mode must be 'ensemble:<coeff>' or 'steps:<n>' (n >= 1); got {mode!r}.")
 
 
-def run_command(cmd: list[str], log: Path) -> float:
-    """Run one pipeline command, appending its output to `log`; returns its wall time (s)."""
+def run_command(cmd: list[str], log: Path, reuse: Path | None = None) -> float:
+    """Run one pipeline command, appending its output to `log`; returns its wall time (s).
+
+    With `reuse`, an existing output path: the command is not run (logged), and 0.0 is returned.
+    """
+    if reuse is not None and reuse.exists():
+        with open(log, "a") as f:
+            f.write(f"$ (reusing {reuse}) " + " ".join(cmd) + "\n")
+        return 0.0
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled"}
     t0 = time.perf_counter()
     with open(log, "a") as f:
@@ -249,6 +259,10 @@ def run_task_seed(
     from lerobot_lvtg.policies.act_lvtg.evaluation import evaluate_policy_offline
 
     say = progress or (lambda _msg: None)
+
+    def reused(path: Path) -> Path | None:
+        return path if budget.reuse else None
+
     root = work / f"{task}_s{seed}"
     ds = root / "demos"
     repo = f"local/sim_{task}_s{seed}"
@@ -260,7 +274,7 @@ def run_task_seed(
         f"--env.task={task}", f"--dataset.repo_id={repo}", f"--dataset.root={ds}",
         f"--dataset.num_episodes={budget.demos + budget.heldout_demos}", f"--seed={seed * 100_000}",
         f"--num_workers={budget.generate_workers}",
-    ], log)  # fmt: skip
+    ], log, reuse=reused(ds / "meta" / "info.json"))  # fmt: skip
     train_episodes = "--dataset.episodes=[" + ",".join(str(e) for e in range(budget.demos)) + "]"
     heldout = list(range(budget.demos, budget.demos + budget.heldout_demos))
     encoder = None
@@ -276,7 +290,7 @@ def run_task_seed(
             # f_v is frozen: computing its features once per frame is exact without RGB augmentation.
             "--cache_visual_features=true", "--augmentation.visual=false",
             "--wandb.enable=false", "--progress_bar=false", f"--seed={seed}",
-        ], log)  # fmt: skip
+        ], log, reuse=reused(enc_dir / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK / PRETRAINED_MODEL_DIR))  # fmt: skip
         encoder = enc_dir / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK / PRETRAINED_MODEL_DIR
     rows, offline, curves, execution = {}, {}, {}, {}
     every = budget.train_steps // budget.curve_points
@@ -291,7 +305,7 @@ def run_task_seed(
             f"--batch_size={budget.batch_size}", f"--steps={budget.train_steps}",
             f"--save_freq={every}", f"--log_freq={max(1, budget.train_steps // 10)}",
             "--wandb.enable=false", f"--seed={seed}", f"--output_dir={out}",
-        ], log)  # fmt: skip
+        ], log, reuse=reused(get_step_checkpoint_dir(out, budget.train_steps, budget.train_steps)))  # fmt: skip
         curves[variant] = []
         for step in range(every, budget.train_steps + 1, every):
             final = step == budget.train_steps
@@ -308,7 +322,7 @@ def run_task_seed(
             timings[f"eval_{variant}_{step}"] = run_command(_py("lerobot_lvtg.scripts.lvtg_sim_eval") + [
                 f"--policy.path={checkpoint}", f"--policy.device={budget.device}",
                 f"--env.task={task}", f"--n_episodes={episodes}", f"--output_path={metrics_file}",
-            ], log)  # fmt: skip
+            ], log, reuse=reused(metrics_file))  # fmt: skip
             closed_loop = _read_metrics(metrics_file)
             curves[variant].append({"step": step, "closed_loop": closed_loop, "offline": offline_step})
         rows[variant] = curves[variant][-1]["closed_loop"]
@@ -322,7 +336,7 @@ def run_task_seed(
                 timings[f"eval_{variant}_{mode}"] = run_command(_py("lerobot_lvtg.scripts.lvtg_sim_eval") + [
                     f"--policy.path={checkpoint}", f"--policy.device={budget.device}", *execution_args(mode),
                     f"--env.task={task}", f"--n_episodes={budget.curve_episodes}", f"--output_path={metrics_file}",
-                ], log)  # fmt: skip
+                ], log, reuse=reused(metrics_file))  # fmt: skip
                 execution.setdefault(variant, {})[mode] = _read_metrics(metrics_file)
         # What is measured so far survives a later failure or an interrupted run.
         partial = {
@@ -340,7 +354,7 @@ def run_task_seed(
         timings[f"eval_{controller}"] = run_command(_py("lerobot_lvtg.scripts.lvtg_sim_eval") + [
             f"--controller={controller}", f"--env.task={task}", f"--n_episodes={budget.eval_episodes}",
             f"--blind_tune_episodes={tune}", f"--output_path={metrics_file}",
-        ], log)  # fmt: skip
+        ], log, reuse=reused(metrics_file))  # fmt: skip
         rows[controller] = _read_metrics(metrics_file)
     return {"rows": rows, "offline": offline, "curves": curves, "execution": execution, "timings_s": timings}
 
