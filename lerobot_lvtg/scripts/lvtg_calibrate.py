@@ -1,6 +1,7 @@
 """Calibrate an LVTG finger, one step per subcommand, all writing into ONE calibration file.
 
-Steps (paper, "Tactile Image Calibration and Representation"):
+Steps (paper, "Tactile Image Calibration and Representation"); a sensor without lens distortion (GelSight
+Mini, DIGIT, rectilinear fingers) starts with `no_distortion --image_size="[w,h]"` instead of step 1:
 
 1. `intrinsics`: fisheye K and D from ~20 checkerboard images (default board: 7x10 *squares* of 15 mm,
    i.e. 6x9 inner corners; `--board.counts=inner_corners` if your numbers count inner corners). Prints
@@ -16,6 +17,7 @@ Steps (paper, "Tactile Image Calibration and Representation"):
 
 ```shell
 lvtg-calibrate intrinsics --images=captures/board/ --output=calib/tactile_left.json
+lvtg-calibrate no_distortion --image_size="[320,240]" --output=calib/digit.json   # instead, without a fisheye
 lvtg-calibrate roi --calibration=calib/tactile_left.json --frame=captures/gel.png --preview=/tmp/undist.png
 lvtg-calibrate roi --calibration=calib/tactile_left.json --corners="102,88;530,95;526,260;98,252" \\
     --roi_size="[400,150]"
@@ -42,7 +44,7 @@ from lerobot_lvtg.tactile.calibration import (
 from lerobot_lvtg.tactile.intrinsics import CheckerboardSpec, calibrate_fisheye
 from lerobot_lvtg.tactile.io import iter_frames, read_image_rgb
 from lerobot_lvtg.tactile.rectify import TactileRectifier, raw_to_undistorted, roi_transform
-from lerobot_lvtg.utils.errors import call_command
+from lerobot_lvtg.utils.errors import OutputExistsError, call_command
 from lerobot_lvtg.utils.io import write_png_atomic
 
 logger = logging.getLogger(__name__)
@@ -103,6 +105,34 @@ def run_intrinsics(cfg: IntrinsicsConfig) -> TactileCalibration:
         )
     calibration.save(cfg.output)
     logger.info(f"wrote {cfg.output}")
+    return calibration
+
+
+# no_distortion ------------------------------------------------------------------------------------
+
+
+@dataclass
+class NoDistortionConfig:
+    # Frame size [width, height] of the sensor's camera.
+    image_size: list[int]
+    # Calibration file to create.
+    output: Path
+    # Replace an existing calibration file.
+    overwrite: bool = False
+
+
+def run_no_distortion(cfg: NoDistortionConfig) -> TactileCalibration:
+    """Start a calibration for a sensor without lens distortion to undo (GelSight Mini, DIGIT, rectilinear
+    DTact-style fingers, or frames undistorted upstream): no checkerboard; `roi`, `reference` and `show`
+    then run as usual. Until `roi` runs, the ROI is the whole frame."""
+    size = cfg.image_size
+    if len(size) != 2 or any(isinstance(v, bool) or not isinstance(v, int) or v < 8 for v in size):
+        raise CalibrationError(f"`image_size` must be [width, height] in pixels (each >= 8), got {size!r}")
+    if cfg.output.exists() and not cfg.overwrite:
+        raise OutputExistsError(f"`output` {cfg.output} exists; pass --overwrite=true to replace it")
+    calibration = TactileCalibration.identity(roi_size=(size[0], size[1]))
+    calibration.save(cfg.output)
+    logger.info(f"wrote {cfg.output}: {size[0]}x{size[1]}, no distortion; next: `lvtg-calibrate roi`")
     return calibration
 
 
@@ -305,6 +335,11 @@ def intrinsics(cfg: IntrinsicsConfig):
 
 
 @parser.wrap()
+def no_distortion(cfg: NoDistortionConfig):
+    return run_no_distortion(cfg)
+
+
+@parser.wrap()
 def roi(cfg: RoiConfig):
     return run_roi(cfg)
 
@@ -319,7 +354,13 @@ def show(cfg: ShowConfig):
     return run_show(cfg)
 
 
-SUBCOMMANDS = {"intrinsics": intrinsics, "roi": roi, "reference": reference, "show": show}
+SUBCOMMANDS = {
+    "intrinsics": intrinsics,
+    "no_distortion": no_distortion,
+    "roi": roi,
+    "reference": reference,
+    "show": show,
+}
 
 
 def main(argv: list[str] | None = None) -> int:

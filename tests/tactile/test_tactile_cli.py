@@ -163,3 +163,46 @@ def test_cli_errors_name_the_problem(tmp_path, capfd):
     data["dist_coeffs"] = [0, 0]
     calib.write_text(json.dumps(data))
     fails_naming(["show", f"--calibration={calib}", f"--frame={tmp_path / 'x.png'}"], "dist_coeffs")
+
+
+def test_calibration_of_a_sensor_without_lens_distortion(tmp_path):
+    """`no_distortion` starts a calibration from the frame size alone (DIGIT, GelSight Mini, frames undistorted
+    upstream); `roi` then crops the gel exactly, and `reference` / `show` run as for a fisheye finger."""
+    w, h, (x0, y0), (pw, ph) = 120, 90, (20, 15), (64, 48)
+    rng = np.random.default_rng(0)
+    gel = rng.integers(60, 200, size=(ph, pw, 3), dtype=np.uint8)
+
+    def frame(patch):
+        out = np.zeros((h, w, 3), np.uint8)
+        out[y0 : y0 + ph, x0 : x0 + pw] = patch
+        return out
+
+    calib = tmp_path / "digit.json"
+    assert main(["no_distortion", "--image_size=[120,90]", f"--output={calib}"]) == 0
+    cal = TactileCalibration.load(calib)
+    assert cal.distortion_model == "none" and cal.image_size == (w, h)
+    np.testing.assert_array_equal(TactileRectifier(cal)(frame(gel)), frame(gel))  # the identity until `roi`
+    corners = f"{x0},{y0};{x0 + pw - 1},{y0};{x0 + pw - 1},{y0 + ph - 1};{x0},{y0 + ph - 1}"
+    assert main(["roi", f"--calibration={calib}", f"--corners={corners}", f"--roi_size=[{pw},{ph}]"]) == 0
+    np.testing.assert_array_equal(TactileRectifier(TactileCalibration.load(calib))(frame(gel)), gel)
+    frames = tmp_path / "no_contact"
+    frames.mkdir()
+    for i in range(10):
+        cv2.imwrite(str(frames / f"f{i}.png"), cv2.cvtColor(frame(gel), cv2.COLOR_RGB2BGR))
+    assert main(["reference", f"--calibration={calib}", f"--frames={frames}", "--num_frames=10"]) == 0
+    cal = TactileCalibration.load(calib)
+    np.testing.assert_array_equal(cal.reference, gel)
+    pressed = gel.copy()
+    pressed[20:28, 30:38] //= 2
+    dark = TactileEnhancer(cal.reference, cal.alpha, cal.gain)(TactileRectifier(cal)(frame(pressed)))[..., 0]
+    assert dark[20:28, 30:38].min() > 0 and dark[:16].max() == 0
+    cv2.imwrite(str(tmp_path / "press.png"), cv2.cvtColor(frame(pressed), cv2.COLOR_RGB2BGR))
+    out = tmp_path / "figure.png"
+    assert (
+        main(["show", f"--calibration={calib}", f"--frame={tmp_path / 'press.png'}", f"--output={out}"]) == 0
+    )
+    assert cv2.imread(str(out)) is not None
+    # The file is not silently replaced, and the size is checked.
+    assert main(["no_distortion", "--image_size=[120,90]", f"--output={calib}"]) == 2
+    assert TactileCalibration.load(calib).roi_size == (pw, ph)
+    assert main(["no_distortion", "--image_size=[120]", f"--output={tmp_path / 'x.json'}"]) == 2
