@@ -278,7 +278,7 @@ def run_task_seed(
     train_episodes = "--dataset.episodes=[" + ",".join(str(e) for e in range(budget.demos)) + "]"
     heldout = list(range(budget.demos, budget.demos + budget.heldout_demos))
     encoder = None
-    if "pretrained" in budget.variants:
+    if any(v.startswith("pretrained") for v in budget.variants):
         enc_dir = root / "encoder"
         say(f"[{task} seed {seed}] lvtg-pretrain: {budget.pretrain_steps} encoder steps")
         timings["pretrain"] = run_command(_py("lerobot_lvtg.scripts.lvtg_pretrain") + [
