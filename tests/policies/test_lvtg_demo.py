@@ -63,9 +63,9 @@ def test_demo_sim_prints_the_papers_table(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(sys, "argv", argv)
     results = lvtg_demo.demo()
     printed = capsys.readouterr().out
-    rows = {
-        line.split("|")[2].strip() for line in printed.splitlines() if line.startswith("| fragile_grasp |")
-    }
+    # The demo's own rows (the benchmark's learning curve printed after the verdict has a seed column).
+    cells = [line.split("|") for line in printed.splitlines() if line.startswith("| fragile_grasp |")]
+    rows = {c[2].strip() for c in cells if not c[2].strip().isdigit()}
     assert rows == {"ACT (vision)", "expert (touch)", "best blind constant"}
     # Two policy steps learn nothing: the demo says so and points at the benchmark that measures it.
     assert "No learned policy completes the task above the best blind constant" in printed
@@ -75,7 +75,11 @@ def test_demo_sim_prints_the_papers_table(tmp_path, monkeypatch, capsys):
     ]
     assert len(offline_rows) == 2  # the closed-loop row and the held-out action-error row
     saved = json.loads((out / "demo_results.json").read_text())
-    assert (out / "demo_table.md").read_text().count("| fragile_grasp |") == 4  # 3 closed-loop + 1 offline
+    table_md = (out / "demo_table.md").read_text()
+    own_rows = [line for line in table_md.splitlines() if line.startswith("| fragile_grasp |")]
+    assert (
+        sum(not line.split("|")[2].strip().isdigit() for line in own_rows) == 4
+    )  # 3 closed-loop + 1 offline
     seed_rows = saved["per_seed"]["fragile_grasp"]["0"]["rows"]
     assert set(seed_rows) == {"none", "expert", "blind"}
     for row in seed_rows.values():
