@@ -69,7 +69,7 @@ class LVTGSimRobot(Robot):
         self.last_info: dict = {}
         self.episode_infos: list[dict] = []
         self._obs = None
-        # Real camera objects (`lerobot-record` counts them for its image writers, lerobot_record.py L447).
+        # Real camera objects (`lerobot-record` counts them for its image writers, `lerobot_record.record`).
         self.cameras: dict[str, Camera] = make_cameras_from_configs(config.cameras)
         self._channels: dict[str, PushChannel] = {}
         self._pending: dict[str, float] = {}  # camera -> push time of the frame not read back yet
@@ -219,7 +219,7 @@ class LVTGSimRobot(Robot):
             # The only report of `lerobot-rollout --strategy.type=base`, which records nothing.
             logger.info("lvtg_sim episode ended: %s", json.dumps(outcome))
             # Reset now, not on the next action: LeRobot's loops read the observation before asking the
-            # policy or teleop (lerobot_record.py L290-300, rollout/strategies/episodic.py L232-238), so
+            # policy or teleop (`lerobot_record.record_loop`, the episodic rollout strategy's loop), so
             # the next action is chosen on, and recorded with, the new episode's first frame.
             self.send_action_reset()
         return {k: float(v) for k, v in zip(ACTION_KEYS, target, strict=True)}

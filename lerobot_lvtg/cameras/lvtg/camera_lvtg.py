@@ -326,7 +326,7 @@ class LVTGCamera(OpenCVCamera):
             try:
                 frame = super()._read_from_hardware()
             except RuntimeError:
-                # LeRobot's read loop (camera_opencv.py L475-489) retries a failed read at once and gives
+                # LeRobot's read loop (`OpenCVCamera._read_loop`) retries a failed read at once and gives
                 # up after 10 consecutive failures; an unplugged device fails instantly, so wait one frame
                 # period per retry: the thread gives up after ~11 periods instead of spinning.
                 self._wait(self._frame_period())
@@ -353,7 +353,7 @@ class LVTGCamera(OpenCVCamera):
                 frame, self._pending_capture_t = item  # capture time = when the producer pushed it
                 return frame
             if not cap.isOpened():
-                # DeviceNotConnectedError ends LeRobot's read loop at once (camera_opencv.py L481-482).
+                # DeviceNotConnectedError ends LeRobot's read loop at once (`OpenCVCamera._read_loop`).
                 logger.warning(f"{self}: the producer closed {self.index_or_path}; the read thread stops.")
                 raise DeviceNotConnectedError(f"{self}: the producer closed {self.index_or_path}")
             if time.perf_counter() >= deadline:
@@ -393,7 +393,7 @@ class LVTGCamera(OpenCVCamera):
         return self._enhancer(rectified)
 
     # `OpenCVCamera._read_loop` publishes each frame as `latest_frame` / `latest_timestamp` under
-    # `frame_lock` (camera_opencv.py L475-479), with the time *after* processing. The property keeps that
+    # `frame_lock` (`OpenCVCamera._read_loop`), with the time *after* processing. The property keeps that
     # value for LeRobot's `read_latest(max_age_ms)` and, in the same locked assignment, publishes the
     # capture time of the raw frame for `read_latest_with_timestamp()`.
     @property

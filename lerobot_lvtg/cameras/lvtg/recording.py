@@ -1,8 +1,8 @@
 """Recording with LVTG fingers: lossless tactile storage and the calibrations stored in the dataset.
 
 LeRobot's `record()` (lerobot/scripts/lerobot_record.py) builds the dataset features with one
-`use_videos=cfg.dataset.video` for every camera (L399-406, via `hw_to_dataset_features`) and creates the
-dataset with `LeRobotDataset.create` (L439-451). With `--dataset.video=true` the tactile frames would go
+`use_videos=cfg.dataset.video` for every camera (via `hw_to_dataset_features` in `record()`) and creates the
+dataset with `LeRobotDataset.create` (in `record()`). With `--dataset.video=true` the tactile frames would go
 through the AV1 encoder (crf 30, yuv420p), which removes most of the few-grey-level contact signal
 (`benchmarks/bench_tactile_storage.py`); with `--dataset.video=false` the RGB cameras are stored as PNG
 too. And `record()` has no place where the cameras' calibrations could be written into the dataset.
@@ -180,7 +180,7 @@ def lvtg_recording_dataset_class(
         @classmethod
         def resume(cls, *args: Any, **kwargs: Any) -> LeRobotDataset:
             # `record()` checks a resumed dataset against features built with one `use_videos` for all
-            # cameras (lerobot_record.py L420), which a mixed image/video dataset never matches.
+            # cameras (in `record()`), which a mixed image/video dataset never matches.
             raise ValueError(
                 "lvtg-record does not support --resume=true: record into a new dataset and merge them."
             )

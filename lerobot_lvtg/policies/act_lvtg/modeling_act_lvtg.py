@@ -340,7 +340,7 @@ class ACTLVTG(ACT):
             self.decoder.register_forward_pre_hook(self._extend_decoder_memory_pos, with_kwargs=True)
 
     def _extend_encoder_input(self, module, args, kwargs):
-        # ACT.forward calls self.encoder(tokens, pos_embed=pos) (modeling_act.py L493): append ours.
+        # ACT.forward calls self.encoder(tokens, pos_embed=pos) in `ACT.forward`: append ours.
         if self._extra is None:
             return None
         tokens, pos = self._extra
@@ -349,7 +349,7 @@ class ACTLVTG(ACT):
         return (torch.cat([x, tokens]),), kwargs
 
     def _extend_decoder_memory_pos(self, module, args, kwargs):
-        # The decoder cross-attends to the encoder output, which now includes our tokens (L500-505).
+        # The decoder cross-attends to the encoder output, which now includes our tokens (`ACT.forward`).
         if self._extra is None:
             return None
         _, pos = self._extra

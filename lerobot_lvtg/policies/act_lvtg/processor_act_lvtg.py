@@ -5,15 +5,15 @@ Postprocessor: unnormalize -> cpu (ACT's).
 
 * Tactile keys are left out of the normaliser (`normalize_observation_keys`): LeRobot's
   `--dataset.use_imagenet_stats=true` (the default) overwrites every camera's stats with ImageNet RGB ones
-  (`lerobot/datasets/factory.py` L137-142), and dataset stats of rectified frames do not describe enhanced
+  (`lerobot.datasets.factory.make_dataset`), and dataset stats of rectified frames do not describe enhanced
   ones anyway. The tactile branch normalises its own inputs instead (the "raw" backbone with accumulated
   statistics of its stream, the LVTG encoder with the mean/std saved in its checkpoint). The key set is
   saved in the step's config, so `--policy.path` fine-tuning (which overrides the normaliser's features and
-  stats, `lerobot_train.py` L356-376) keeps it.
+  stats, `lerobot.scripts.lerobot_train.train`) keeps it.
 * The enhancement step is added when the dataset carries LVTG calibrations for its tactile streams. The
   factory only receives the config and the stats, so the calibration is found through the dataset root:
   `tactile_calibration_root` if set, else the dataset that `make_policy` recorded on the config
-  (`cfg._runtime_dataset_meta`, `lerobot/policies/factory.py` L317), read with
+  (`cfg._runtime_dataset_meta`, set by `lerobot.policies.factory.make_policy`), read with
   `lerobot_lvtg.datasets.tactile_calibration.load_dataset_calibrations`. From then on the step's
   `state_dict()` carries the calibration inside the checkpoint, so inference needs no dataset.
 * In "pretrained" mode `lvtg_keep_raw_inputs` keeps un-normalised copies of the encoder's RGB image and
