@@ -16,7 +16,6 @@ Example:
 import json
 import logging
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 from lerobot.configs import parser
@@ -28,6 +27,7 @@ from lerobot_lvtg.datasets.tactile_calibration import (
     load_dataset_calibrations_by_camera,
     save_dataset_calibrations,
 )
+from lerobot_lvtg.scripts.lvtg_convert_dataset import SourceDatasetConfig
 from lerobot_lvtg.tactile.calibration import CalibrationError, TactileCalibration
 from lerobot_lvtg.utils.errors import UsageError, command
 from lerobot_lvtg.utils.paths import require_dataset_root
@@ -36,16 +36,8 @@ logger = logging.getLogger(__name__)
 
 
 @dataclass
-class AttachDatasetConfig:
-    # Dataset identifier; with `root` unset the dataset is looked up in $HF_LEROBOT_HOME/<repo_id>.
-    repo_id: str
-    # Local root of the dataset.
-    root: Path | None = None
-
-
-@dataclass
 class AttachCalibrationConfig:
-    dataset: AttachDatasetConfig
+    dataset: SourceDatasetConfig
     # Camera name (the `<name>` of `observation.images.<name>`) -> calibration JSON from `lvtg-calibrate`.
     calibrations: dict[str, str] = field(default_factory=dict)
     # What the stored frames of these cameras are: "raw" (before undistortion and ROI), "rectified" or

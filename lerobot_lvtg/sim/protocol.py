@@ -382,6 +382,11 @@ def _nanmean(values: list[float]) -> float:
     return float(np.mean(finite)) if finite else math.nan
 
 
+def completion_cell(pooled: dict) -> str:
+    """`rate [lo, hi]` of a `pooled_completion` result, as every table shows it."""
+    return "{:.2f} [{:.2f}, {:.2f}]".format(pooled["rate"], *pooled["ci95"])
+
+
 def pooled_completion(rows: list[dict]) -> dict:
     """Completion over every episode of `rows` (lvtg-sim-eval metrics), with its Wilson 95 % interval."""
     from lerobot_lvtg.scripts.lvtg_sim_eval import wilson_interval
@@ -497,8 +502,7 @@ def learning_curve_table(results: dict, budget: ProtocolBudget) -> str:
                     cell = "-" if shuffled is None else f"{shuffled[-1] * 1000:.3f}"
                     lines.append(
                         f"| {task} | {seed} | {CONTROLLER_NAMES[variant]} | {p['step']} | "
-                        f"{pooled['rate']:.2f} [{pooled['ci95'][0]:.2f}, {pooled['ci95'][1]:.2f}] | "
-                        f"{pooled['episodes']} | {mae:.3f} | {cell} |"
+                        f"{completion_cell(pooled)} | {pooled['episodes']} | {mae:.3f} | {cell} |"
                     )
     return "\n".join(lines)
 
@@ -513,9 +517,8 @@ def execution_table(results: dict, budget: ProtocolBudget) -> str:
                 for mode, m in modes.items():
                     pooled = pooled_completion([m])
                     lines.append(
-                        f"| {task} | {seed} | {CONTROLLER_NAMES[variant]} | {mode} | {pooled['rate']:.2f} "
-                        f"[{pooled['ci95'][0]:.2f}, {pooled['ci95'][1]:.2f}] | {pooled['episodes']} | "
-                        f"{m['damage_count']} | {m['slip_count']} |"
+                        f"| {task} | {seed} | {CONTROLLER_NAMES[variant]} | {mode} | {completion_cell(pooled)} | "
+                        f"{pooled['episodes']} | {m['damage_count']} | {m['slip_count']} |"
                     )
     return "\n".join(lines)
 
