@@ -22,9 +22,10 @@ EXPECTED_REGISTRATIONS: dict[str, set[str]] = {
     "policy": {"act_lvtg"},
     "camera": {"lvtg"},
     "robot": {"so101_follower_lvtg", "lvtg_sim"},
-    "teleop": {"lvtg_sim_expert"},
+    "teleop": {"lvtg_sim_scripted"},
     "env": {"lvtg_sim"},
-    "processor": {"lvtg_tactile_enhance"},
+    "processor": {"lvtg_tactile_enhance", "lvtg_tactile_frame_check"},
+    "optimizer": {"adamw_fused"},
 }
 
 
@@ -37,6 +38,7 @@ def _registries_after_stock_discovery() -> dict[str, list[str]]:
         from lerobot.cameras.configs import CameraConfig
         from lerobot.configs.policies import PreTrainedConfig
         from lerobot.envs.configs import EnvConfig
+        from lerobot.optim.optimizers import OptimizerConfig
         from lerobot.processor.pipeline import ProcessorStepRegistry
         from lerobot.robots.config import RobotConfig
         from lerobot.teleoperators.config import TeleoperatorConfig
@@ -50,6 +52,7 @@ def _registries_after_stock_discovery() -> dict[str, list[str]]:
             "teleop": sorted(TeleoperatorConfig.get_known_choices()),
             "env": sorted(EnvConfig.get_known_choices()),
             "processor": sorted(ProcessorStepRegistry.list()),
+            "optimizer": sorted(OptimizerConfig.get_known_choices()),
         }))
         """
     )

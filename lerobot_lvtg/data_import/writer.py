@@ -1,7 +1,7 @@
 """Writing an imported `LeRobotDataset`: staged in a temporary folder, renamed into place on success.
 
 Both importers go through `StagedDataset`: LeRobot's own `create` / `add_frame` / `save_episode` /
-`finalize` write into a hidden sibling folder `.<name>.partial-<random>`; `commit()` then stores the
+`finalize` write into a hidden sibling folder `.<name>.tmp-<pid>`; `commit()` then stores the
 tactile calibrations (`save_dataset_calibrations`), the import report (`meta/lvtg_import.json`) and the
 dataset card (`README.md`, from LeRobot's `create_lerobot_dataset_card`) and renames the folder to the
 requested root. Any error before that removes the staging folder, so a failed import leaves nothing.
@@ -12,9 +12,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import os
 import shutil
-import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,6 +20,7 @@ from lerobot.utils.constants import HF_LEROBOT_HOME, OBS_IMAGES
 
 from lerobot_lvtg.constants import TACTILE_LEFT, TACTILE_RIGHT
 from lerobot_lvtg.data_import.errors import DataImportError
+from lerobot_lvtg.utils.io import StagedDir
 from lerobot_lvtg.utils.paths import require_writable_dir
 from lerobot_lvtg.utils.values import require_finite_frame
 
@@ -148,8 +147,8 @@ class StagedDataset:
                 )
         self.cfg = cfg
         self.root = cfg.resolved_root()
-        self.root.parent.mkdir(parents=True, exist_ok=True)
-        self.staging = self.root.parent / f".{self.root.name}.partial-{uuid.uuid4().hex[:8]}"
+        self._stage = StagedDir(self.root, create=False)  # LeRobotDataset.create makes the folder
+        self.staging = self._stage.path
         self.features = features
         self.num_episodes = 0
         self._frames_in_episode = 0
@@ -218,7 +217,7 @@ class StagedDataset:
         shutil.rmtree(self.staging / "images", ignore_errors=True)
         if self.root.exists():
             raise DataImportError(f"output folder {self.root} appeared while importing; not overwriting it")
-        os.rename(self.staging, self.root)
+        self._stage.commit()
         self._committed = True
         logging.info(f"Wrote {self.num_episodes} episodes to {self.root}")
         return self.root
@@ -228,13 +227,13 @@ class StagedDataset:
         dataset = getattr(self, "dataset", None)
         if dataset is not None:
             # LeRobot buffers episode metadata and flushes it in `finalize()`, which its `__del__` also
-            # calls (`dataset_metadata.py` L208): close it now, or the flush recreates the removed folder.
+            # calls: close it now, or the flush recreates the removed folder.
             with contextlib.suppress(Exception):
                 dataset.clear_episode_buffer()
             with contextlib.suppress(Exception):
                 dataset.finalize()
             self.dataset = None
-        shutil.rmtree(self.staging, ignore_errors=True)
+        self._stage.abort()
 
 
 def push_dataset(root: Path, cfg: ImportDatasetConfig, description: str) -> None:

@@ -193,7 +193,6 @@ class LVTGEncoder(
     PyTorchModelHubMixin,
     library_name="lerobot_lvtg",
     tags=["lerobot", "lvtg", "visuo-tactile"],
-    repo_url="https://github.com/huggingface/lerobot",
 ):
     """Contrastive visuo-tactile encoder; see the module docstring for the architecture.
 

@@ -347,26 +347,36 @@ def make_splits(cfg: LVTGPretrainConfig, dataset) -> tuple[list[int], list[int],
 
 
 # ---------------------------------------------------------------------------------------- training
-def pretrain(cfg: LVTGPretrainConfig, stop_after_step: int | None = None) -> PretrainResult:
-    """Train an LVTG encoder on a `LeRobotDataset`; see `LVTGPretrainConfig`.
+@dataclass
+class PretrainRun:
+    """Everything a `pretrain` run builds before its first step (see `build_pretrain_run`)."""
 
-    Args:
-        cfg: The run configuration.
-        stop_after_step: Return right after this step (and its checkpoint, if one is due) as if the run had
-            been interrupted there; used to test `resume`.
+    cfg: LVTGPretrainConfig
+    accelerator: object
+    output_dir: Path
+    dataset: object
+    train_episodes: list[int]
+    val_episodes: list[int]
+    train_rows: list[int]
+    val_rows: list[int]
+    tactile_input: TactileInput
+    model: LVTGEncoder
+    ddp_model: torch.nn.Module
+    optimizer: torch.optim.Optimizer
+    scheduler: object
+    augment: PairAugment
+    visual_cache: torch.Tensor | None
+    loader: torch.utils.data.DataLoader
+    start_step: int
+    resumed_from: Path | None
 
-    Raises:
-        FileExistsError: `output_dir` exists and `resume` is false.
-        KeyError / ValueError: The dataset lacks a configured key, sizes mismatch, or `batch_size` exceeds
-            the training split.
-    """
-    from accelerate import Accelerator
+    @property
+    def device(self) -> torch.device:
+        return self.accelerator.device
 
-    accelerator = Accelerator(cpu=not torch.cuda.is_available(), step_scheduler_with_optimizer=False)
-    device = accelerator.device
-    rank, world = accelerator.process_index, accelerator.num_processes
-    is_main = accelerator.is_main_process
 
+def _prepare_output_dir(cfg: LVTGPretrainConfig, is_main: bool) -> tuple[Path, Path | None]:
+    """The run folder and, when resuming, its checked `last` checkpoint; refuses to overwrite a run."""
     output_dir = (
         Path(cfg.output_dir)
         if cfg.output_dir
@@ -380,12 +390,60 @@ def pretrain(cfg: LVTGPretrainConfig, stop_after_step: int | None = None) -> Pre
             remove_stale_temp_dirs(output_dir / CHECKPOINTS_DIR, ".*.old", glob=True)
         for file in sorted(ckpt.rglob("*.safetensors")):
             require_safetensors_file(file, "resume checkpoint")
-    elif output_dir.exists() and any(output_dir.iterdir()):
+        return output_dir, ckpt
+    if output_dir.exists() and any(output_dir.iterdir()):
         raise OutputExistsError(
             f"`output_dir` {output_dir} already exists; pass `--resume=true` or another folder."
         )
-    else:
-        require_writable_dir(output_dir, "output_dir")
+    require_writable_dir(output_dir, "output_dir")
+    return output_dir, None
+
+
+def _build_encoder(
+    cfg: LVTGPretrainConfig,
+    enc_cfg: LVTGEncoderConfig,
+    dataset,
+    train_rows: list[int],
+    tactile_input: TactileInput,
+    ckpt: Path | None,
+) -> LVTGEncoder:
+    """A fresh encoder with the dataset's input statistics, or the resumed checkpoint's (checked)."""
+    if ckpt is None:
+        torch.manual_seed(cfg.seed)
+        model = LVTGEncoder(enc_cfg)
+        st = dataset.meta.stats[enc_cfg.state_key]
+        t_mean, t_std = tactile_channel_stats(dataset, train_rows, enc_cfg.tactile_keys, tactile_input)
+        model.set_normalization(
+            state_mean=torch.as_tensor(st["mean"]),
+            state_std=torch.as_tensor(st["std"]),
+            tactile_mean=t_mean,
+            tactile_std=t_std,
+        )
+        return model
+    model = LVTGEncoder.from_pretrained(ckpt / PRETRAINED_MODEL_DIR)
+    if model.config.to_dict() != enc_cfg.to_dict():
+        raise ValueError(
+            f"The encoder config of {ckpt} differs from this run's; resume with the same `--encoder.*` options."
+        )
+    saved = json.loads((ckpt / PRETRAINED_MODEL_DIR / TRAIN_CONFIG_FILE).read_text())
+    for name in ("seed", "batch_size", "val_fraction", "val_episodes"):
+        if saved.get(name) != getattr(cfg, name):
+            logger.warning(
+                f"Resuming with `{name}`={getattr(cfg, name)!r} but the checkpoint was trained with "
+                f"{saved.get(name)!r}: the batch order (and split) will not continue the original run."
+            )
+    logger.info(f"Resuming from {ckpt}.")
+    return model
+
+
+def build_pretrain_run(cfg: LVTGPretrainConfig) -> PretrainRun:
+    """Check the output folder and the dataset, then build the encoder, optimiser, scheduler and loader."""
+    from accelerate import Accelerator
+
+    accelerator = Accelerator(cpu=not torch.cuda.is_available(), step_scheduler_with_optimizer=False)
+    device = accelerator.device
+    rank, world = accelerator.process_index, accelerator.num_processes
+    output_dir, ckpt = _prepare_output_dir(cfg, accelerator.is_main_process)
 
     require_dataset_root(cfg.dataset.root, cfg.dataset.repo_id)
     dataset = _load_dataset(cfg)
@@ -403,32 +461,7 @@ def pretrain(cfg: LVTGPretrainConfig, stop_after_step: int | None = None) -> Pre
         tactile_representation=tactile_input.representation,
         tactile_calibration_hashes=tactile_input.calibration_hashes,
     )
-
-    if cfg.resume:
-        model = LVTGEncoder.from_pretrained(ckpt / PRETRAINED_MODEL_DIR)
-        if model.config.to_dict() != enc_cfg.to_dict():
-            raise ValueError(
-                f"The encoder config of {ckpt} differs from this run's; resume with the same `--encoder.*` options."
-            )
-        saved = json.loads((ckpt / PRETRAINED_MODEL_DIR / TRAIN_CONFIG_FILE).read_text())
-        for name in ("seed", "batch_size", "val_fraction", "val_episodes"):
-            if saved.get(name) != getattr(cfg, name):
-                logger.warning(
-                    f"Resuming with `{name}`={getattr(cfg, name)!r} but the checkpoint was trained with "
-                    f"{saved.get(name)!r}: the batch order (and split) will not continue the original run."
-                )
-        logger.info(f"Resuming from {ckpt}.")
-    else:
-        torch.manual_seed(cfg.seed)
-        model = LVTGEncoder(enc_cfg)
-        st = dataset.meta.stats[enc_cfg.state_key]
-        t_mean, t_std = tactile_channel_stats(dataset, train_rows, enc_cfg.tactile_keys, tactile_input)
-        model.set_normalization(
-            state_mean=torch.as_tensor(st["mean"]),
-            state_std=torch.as_tensor(st["std"]),
-            tactile_mean=t_mean,
-            tactile_std=t_std,
-        )
+    model = _build_encoder(cfg, enc_cfg, dataset, train_rows, tactile_input, ckpt)
     model.to(device).train()
     model.model_card_info = {
         "dataset_repo_id": cfg.dataset.repo_id,
@@ -442,7 +475,7 @@ def pretrain(cfg: LVTGPretrainConfig, stop_after_step: int | None = None) -> Pre
         t0 = time.perf_counter()
         visual_cache = compute_visual_cache(model, dataset, train_rows, 64, cfg.num_workers, device)
         logger.info(f"Cached f_v features of {len(train_rows)} frames in {time.perf_counter() - t0:.1f}s.")
-    if not cfg.resume:  # a resumed model keeps the statistics it was trained with
+    if ckpt is None:  # a resumed model keeps the statistics it was trained with
         model.set_normalization(
             **visual_feature_stats(model, dataset, train_rows, visual_cache, cfg.num_workers, device)
         )
@@ -452,11 +485,13 @@ def pretrain(cfg: LVTGPretrainConfig, stop_after_step: int | None = None) -> Pre
         lr=cfg.optimizer.lr,
         betas=cfg.optimizer.betas,
         eps=cfg.optimizer.eps,
+        # PyTorch's fused kernel: the same update, without a Python loop over the tensors on CPU.
+        fused=device.type in ("cpu", "cuda"),
     )
     scheduler = cfg.scheduler.build(optimizer, cfg.steps) if cfg.scheduler is not None else None
     augment = PairAugment(cfg.augmentation, enc_cfg, cfg.seed)
     start_step = 0
-    if cfg.resume:
+    if ckpt is not None:
         start_step, optimizer, scheduler = load_training_state(ckpt, optimizer, scheduler)
         augment.load_state_dict(load_file(str(ckpt / TRAINING_STATE_DIR / AUGMENTATION_STATE_FILE)))
         if start_step >= cfg.steps:
@@ -468,37 +503,118 @@ def pretrain(cfg: LVTGPretrainConfig, stop_after_step: int | None = None) -> Pre
     loader = torch.utils.data.DataLoader(
         pairs, batch_sampler=sampler, num_workers=cfg.num_workers, pin_memory=device.type == "cuda"
     )
+    return PretrainRun(
+        cfg=cfg, accelerator=accelerator, output_dir=output_dir, dataset=dataset, train_episodes=train_eps,
+        val_episodes=val_eps, train_rows=train_rows, val_rows=val_rows, tactile_input=tactile_input,
+        model=model, ddp_model=ddp_model, optimizer=optimizer, scheduler=scheduler, augment=augment,
+        visual_cache=visual_cache, loader=loader, start_step=start_step, resumed_from=ckpt,
+    )  # fmt: skip
 
+
+def update_encoder(run: PretrainRun, raw_batch: dict) -> tuple[dict, float]:
+    """One optimiser step on a loader batch (as LeRobot's `update_policy`): (loss info, grad norm)."""
+    accel = run.accelerator
+    batch = prepare_batch(
+        raw_batch, run.device, run.tactile_input, run.augment, run.visual_cache, accel.process_index,
+        accel.num_processes,
+    )  # fmt: skip
+    loss, info = run.ddp_model(batch)
+    accel.backward(loss)
+    grad_norm = accel.clip_grad_norm_(run.model.parameters(), run.cfg.optimizer.grad_clip_norm)
+    run.optimizer.step()
+    run.optimizer.zero_grad(set_to_none=True)
+    if run.scheduler is not None:
+        run.scheduler.step()
+    run.model.clamp_logit_scale_()
+    return info, float(grad_norm)
+
+
+def save_run_checkpoint(run: PretrainRun, step: int) -> Path:
+    """Checkpoint `step` (written by the main process; every process waits for it)."""
+    cfg = run.cfg
+    ckpt = run.output_dir / CHECKPOINTS_DIR / get_step_identifier(step, cfg.steps)
+    if run.accelerator.is_main_process:
+        ckpt = save_checkpoint_atomic(
+            run.output_dir, step, cfg.steps, run.model, run.optimizer, run.scheduler, run.augment,
+            cfg.to_dict(), run.accelerator.num_processes, cfg.batch_size,
+        )  # fmt: skip
+        logger.info(f"Checkpoint saved to {ckpt}.")
+    run.accelerator.wait_for_everyone()
+    return ckpt
+
+
+def finalize_pretrain(run: PretrainRun, checkpoint: Path, wandb_logger=None) -> dict | None:
+    """After the last step: the held-out retrieval evaluation (written into the checkpoint's model card)
+    and the optional Hub push. Returns the evaluation metrics (None when there is no validation split)."""
+    cfg, model = run.cfg, run.model
+    metrics = None
+    if cfg.eval.enable and run.val_rows:
+        metrics = evaluate_encoder(
+            model,
+            run.dataset,
+            run.val_rows,
+            run.tactile_input,
+            cfg.eval,
+            train_rows=run.train_rows,
+            output_dir=run.output_dir / "eval",
+            device=run.device,
+        )
+        logger.info("\n" + format_table(metrics))
+        model.model_card_info["metrics"] = metrics
+        card = model.generate_model_card()
+        tmp = checkpoint / PRETRAINED_MODEL_DIR / ".README.md.tmp"
+        card.save(tmp)
+        tmp.replace(checkpoint / PRETRAINED_MODEL_DIR / "README.md")
+        if wandb_logger is not None:
+            flat = {
+                f"{m}/{k}": v
+                for m in ("trained", "untrained")
+                for k, v in metrics[m].items()
+                if isinstance(v, float)
+            }
+            wandb_logger.log_dict(flat, step=cfg.steps, mode="eval")
+    if cfg.push_to_hub:
+        model.push_to_hub(cfg.repo_id)
+        logger.info(f"Encoder pushed to https://huggingface.co/{cfg.repo_id}.")
+    return metrics
+
+
+def pretrain(cfg: LVTGPretrainConfig, stop_after_step: int | None = None) -> PretrainResult:
+    """Train an LVTG encoder on a `LeRobotDataset`; see `LVTGPretrainConfig`.
+
+    Args:
+        cfg: The run configuration.
+        stop_after_step: Return right after this step (and its checkpoint, if one is due) as if the run had
+            been interrupted there; used to test `resume`.
+
+    Raises:
+        FileExistsError: `output_dir` exists and `resume` is false.
+        KeyError / ValueError: The dataset lacks a configured key, sizes mismatch, or `batch_size` exceeds
+            the training split.
+    """
+    run = build_pretrain_run(cfg)
+    is_main = run.accelerator.is_main_process
     wandb_logger = None
     if cfg.wandb.enable and is_main:
         from lerobot.common.wandb_utils import WandBLogger
 
-        wandb_logger = WandBLogger(_WandBAdapter(cfg, output_dir))
+        wandb_logger = WandBLogger(_WandBAdapter(cfg, run.output_dir))
 
-    train_config = cfg.to_dict()
     losses: dict[int, float] = {}
-    step = start_step
-    last_ckpt = ckpt if cfg.resume else None
+    step_seconds: dict[int, float] = {}
+    step = run.start_step
+    last_ckpt = run.resumed_from
     end = cfg.steps if stop_after_step is None else min(cfg.steps, stop_after_step)
     pbar = None
-    if cfg.progress_bar and is_main and end > start_step:
+    if cfg.progress_bar and is_main and end > step:
         from tqdm import tqdm
 
-        pbar = tqdm(total=cfg.steps, initial=start_step, desc="lvtg-pretrain", dynamic_ncols=True)
-    data_iter = iter(loader)
+        pbar = tqdm(total=cfg.steps, initial=step, desc="lvtg-pretrain", dynamic_ncols=True)
+    data_iter = iter(run.loader)
     window_t, window_n = time.perf_counter(), 0
-    step_seconds: dict[int, float] = {}
     while step < end:
         t_step = time.perf_counter()
-        batch = prepare_batch(next(data_iter), device, tactile_input, augment, visual_cache, rank, world)
-        loss, info = ddp_model(batch)
-        accelerator.backward(loss)
-        grad_norm = accelerator.clip_grad_norm_(model.parameters(), cfg.optimizer.grad_clip_norm)
-        optimizer.step()
-        optimizer.zero_grad(set_to_none=True)
-        if scheduler is not None:
-            scheduler.step()
-        model.clamp_logit_scale_()
+        info, grad_norm = update_encoder(run, next(data_iter))
         step += 1
         losses[step] = info["loss"]
         step_seconds[step] = time.perf_counter() - t_step
@@ -516,8 +632,8 @@ def pretrain(cfg: LVTGPretrainConfig, stop_after_step: int | None = None) -> Pre
             info.update(
                 {
                     "step": step,
-                    "lr": optimizer.param_groups[0]["lr"],
-                    "grad_norm": float(grad_norm),
+                    "lr": run.optimizer.param_groups[0]["lr"],
+                    "grad_norm": grad_norm,
                     "samples_per_s": window_n / max(elapsed, 1e-9),
                 }
             )
@@ -530,57 +646,13 @@ def pretrain(cfg: LVTGPretrainConfig, stop_after_step: int | None = None) -> Pre
                 wandb_logger.log_dict(info, step=step)
             window_t, window_n = time.perf_counter(), 0
         if (cfg.save_freq > 0 and step % cfg.save_freq == 0) or step == cfg.steps:
-            last_ckpt = output_dir / CHECKPOINTS_DIR / get_step_identifier(step, cfg.steps)
-            if is_main:
-                last_ckpt = save_checkpoint_atomic(
-                    output_dir,
-                    step,
-                    cfg.steps,
-                    model,
-                    optimizer,
-                    scheduler,
-                    augment,
-                    train_config,
-                    world,
-                    cfg.batch_size,
-                )
-                logger.info(f"Checkpoint saved to {last_ckpt}.")
-            accelerator.wait_for_everyone()
+            last_ckpt = save_run_checkpoint(run, step)
     if pbar is not None:
         pbar.close()
     if last_ckpt is None:
         raise RuntimeError("No checkpoint was written (the run stopped before its first checkpoint).")
-    metrics = None
-    if step == cfg.steps and is_main:
-        if cfg.eval.enable and val_rows:
-            metrics = evaluate_encoder(
-                model,
-                dataset,
-                val_rows,
-                tactile_input,
-                cfg.eval,
-                train_rows=train_rows,
-                output_dir=output_dir / "eval",
-                device=device,
-            )
-            logger.info("\n" + format_table(metrics))
-            model.model_card_info["metrics"] = metrics
-            card = model.generate_model_card()
-            tmp = last_ckpt / PRETRAINED_MODEL_DIR / ".README.md.tmp"
-            card.save(tmp)
-            tmp.replace(last_ckpt / PRETRAINED_MODEL_DIR / "README.md")
-            if wandb_logger is not None:
-                flat = {
-                    f"{m}/{k}": v
-                    for m in ("trained", "untrained")
-                    for k, v in metrics[m].items()
-                    if isinstance(v, float)
-                }
-                wandb_logger.log_dict(flat, step=step, mode="eval")
-        if cfg.push_to_hub:
-            model.push_to_hub(cfg.repo_id)
-            logger.info(f"Encoder pushed to https://huggingface.co/{cfg.repo_id}.")
-    accelerator.wait_for_everyone()
+    metrics = finalize_pretrain(run, last_ckpt, wandb_logger) if step == cfg.steps and is_main else None
+    run.accelerator.wait_for_everyone()
     if not math.isfinite(losses.get(step, 0.0)):
         raise FloatingPointError(f"Loss is not finite at step {step}.")
-    return PretrainResult(last_ckpt, output_dir, losses, metrics, step_seconds)
+    return PretrainResult(last_ckpt, run.output_dir, losses, metrics, step_seconds)

@@ -36,7 +36,6 @@ import json
 import logging
 import os
 import re
-import shutil
 import subprocess
 import sys
 import time
@@ -48,8 +47,7 @@ from lerobot.utils.utils import init_logging
 
 from lerobot_lvtg.policies.act_lvtg.evaluation import evaluate_policy_offline
 from lerobot_lvtg.utils.errors import OutputExistsError, command
-from lerobot_lvtg.utils.io import write_json_atomic, write_text_atomic
-from lerobot_lvtg.utils.paths import replace_dir
+from lerobot_lvtg.utils.io import StagedDir, write_json_atomic, write_text_atomic
 
 VARIANTS = {"vision": "ACT (vision-only)", "raw": "+Tactile, no pretraining", "pretrained": "+Pretraining"}
 # Demo variant name -> act_lvtg tactile_mode in the sim protocol.
@@ -202,19 +200,13 @@ def demo(cfg: DemoConfig) -> dict:
             f"`output_dir` {final} exists; pass --overwrite=true or another --output_dir."
         )
     # The run is built in a sibling folder and replaces the old one only once complete.
-    final.parent.mkdir(parents=True, exist_ok=True)
-    out = final.with_name(f".{final.name}.tmp-{os.getpid()}")
-    shutil.rmtree(out, ignore_errors=True)
-    out.mkdir()
-    try:
+    with StagedDir(final, replace=True) as stage:
+        out = stage.path
         (out / DEMO_MARKER).write_text("written by lvtg-demo; the folder is replaced by the next run\n")
         logs = out / "logs"
         logs.mkdir()
         results = (_demo_sim if cfg.data == "sim" else _demo_synthetic)(cfg, out, logs, start)
-        replace_dir(out, final)
-    except BaseException:
-        shutil.rmtree(out, ignore_errors=True)
-        raise
+        stage.commit()
     _progress(f"done; results in {final / 'demo_results.json'}", start)
     return results
 

@@ -155,10 +155,7 @@ def evaluate_policy(cfg: SimEvalConfig, seeds) -> list:
                 obs, _, terminated, truncated, info = env.step(action.squeeze(0).cpu().numpy())
                 if terminated or truncated:
                     break
-            results.append(EpisodeResult(
-                seed=int(seed), success=info["is_success"], steps=info["step"], slip_count=info["slip_count"],
-                damage_count=info["damage_count"], failure=info["failure"], params=dict(env.sim_task.params),
-            ))  # fmt: skip
+            results.append(EpisodeResult.from_info(seed, info, env.sim_task.params))
     finally:
         env.close()
     return results

@@ -19,9 +19,7 @@ Example:
 import json
 import logging
 import multiprocessing as mp
-import os
 import queue
-import shutil
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -30,13 +28,14 @@ from lerobot.configs import parser
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 from lerobot.utils.utils import init_logging
 
-from lerobot_lvtg.sim.configuration_lvtg_sim import SIM_FPS, STATE_NAMES, LVTGSimEnvConfig
+from lerobot_lvtg.sim.configuration_lvtg_sim import LVTGSimEnvConfig
+from lerobot_lvtg.sim.constants import SIM_FPS, STATE_NAMES
 from lerobot_lvtg.utils.errors import OutputExistsError, UsageError, command
+from lerobot_lvtg.utils.io import StagedDir
 from lerobot_lvtg.utils.paths import (
     is_lerobot_dataset,
     recover_interrupted_replace,
     remove_stale_temp_dirs,
-    replace_dir,
     require_writable_dir,
 )
 
@@ -238,10 +237,10 @@ def generate(cfg: SimGenerateConfig) -> Path:
     env_kwargs.pop("max_episode_steps")
     n = cfg.dataset.num_episodes
     workers = min(cfg.num_workers, n)
-    # Write into a temporary folder beside the target and rename at the end: a crash leaves no half dataset.
-    tmp = root.with_name(f".{root.name}.tmp-{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
+    # Written into a staging folder beside the target and renamed at the end: a crash leaves no half dataset.
+    # The old dataset (with --overwrite) is replaced only once the new one is complete.
+    stage = StagedDir(root, replace=True)
+    tmp = stage.path
     bounds = np.linspace(0, n, workers + 1).round().astype(int)
     shards = [
         {"index": k, "root": tmp / ("dataset" if workers == 1 else f"shard_{k}"),
@@ -253,7 +252,7 @@ def generate(cfg: SimGenerateConfig) -> Path:
          "task": task_class(cfg.env.task).description}
         for k in range(workers)
     ]  # fmt: skip
-    try:
+    with stage:
         if workers == 1:
             from tqdm import tqdm
 
@@ -275,12 +274,9 @@ def generate(cfg: SimGenerateConfig) -> Path:
         save_dataset_calibrations(final, cams, representations=dict.fromkeys(cams, cfg.env.tactile))
         lines = "".join(json.dumps({"episode_index": i, **o}) + "\n" for i, o in enumerate(outcomes))
         (final / "meta" / "lvtg_sim_episodes.jsonl").write_text(lines)
-        # The old dataset (with --overwrite) is replaced only now that the new one is complete.
-        if root.exists():
+        if root.exists():  # another run may have written it meanwhile
             check_output_root(root, cfg.overwrite)
-        replace_dir(final, root)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+        stage.commit(final)
     rate = np.mean([o["success"] for o in outcomes])
     logging.info("wrote %d episodes to %s (controller %s, success rate %.2f)", len(outcomes), root,
                  cfg.controller, rate)  # fmt: skip

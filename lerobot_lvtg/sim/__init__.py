@@ -4,10 +4,9 @@ scripted experts, the gym env, and the LeRobot env / robot / teleoperator config
 Only the configuration modules are imported here (they are cheap); MuJoCo loads with `lerobot_lvtg.sim.env`.
 """
 
-from lerobot_lvtg.sim.config_lvtg_sim_expert import LVTGSimExpertConfig
 from lerobot_lvtg.sim.config_lvtg_sim_robot import LVTGSimRobotConfig
-from lerobot_lvtg.sim.configuration_lvtg_sim import SIM_TASK_EPISODE_LENGTH, LVTGSimEnvConfig
+from lerobot_lvtg.sim.config_lvtg_sim_scripted import LVTGSimScriptedConfig
+from lerobot_lvtg.sim.configuration_lvtg_sim import LVTGSimEnvConfig
+from lerobot_lvtg.sim.constants import SIM_TASKS
 
-SIM_TASKS = tuple(SIM_TASK_EPISODE_LENGTH)
-
-__all__ = ["LVTGSimEnvConfig", "LVTGSimExpertConfig", "LVTGSimRobotConfig", "SIM_TASKS"]
+__all__ = ["LVTGSimEnvConfig", "LVTGSimScriptedConfig", "LVTGSimRobotConfig", "SIM_TASKS"]

@@ -9,7 +9,7 @@ from lerobot.robots.config import RobotConfig
 
 from lerobot_lvtg.cameras.lvtg.configuration_lvtg import LVTGCameraConfig, TactileOutput
 from lerobot_lvtg.constants import TACTILE_LEFT, TACTILE_RIGHT
-from lerobot_lvtg.sim.configuration_lvtg_sim import (
+from lerobot_lvtg.sim.constants import (
     SIM_CALIBRATION_DIR,
     SIM_FPS,
     SIM_TASK_EPISODE_LENGTH,
@@ -43,7 +43,7 @@ def sim_tactile_cameras(output: str = TactileOutput.RECTIFIED.value) -> dict[str
 class LVTGSimRobotConfig(RobotConfig):
     """A simulated LVTG gripper on an x/y/z stage, for stock `lerobot-record` / `lerobot-rollout`.
 
-    The robot owns one `LVTGSimEnv` in a process-level registry keyed by its `id`; the `lvtg_sim_expert`
+    The robot owns one `LVTGSimEnv` in a process-level registry keyed by its `id`; the `lvtg_sim_scripted`
     teleoperator with the same `id` drives it, or a policy (`lerobot-rollout --policy.path=...`). Each
     `send_action` advances the sim one 25 Hz step; when an episode ends (success, failure or the horizon)
     the robot logs its outcome and starts the next one (next seed) at once, so the next observation is the

@@ -11,24 +11,25 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import partial
-from pathlib import Path
 
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
 from lerobot_lvtg.constants import TACTILE_LEFT, TACTILE_RIGHT
+from lerobot_lvtg.sim.constants import (
+    GYM_NAMESPACE,
+    SIM_FPS,
+    SIM_TASK_EPISODE_LENGTH,
+    TACTILE_RAW_SIZE,
+    TACTILE_ROI_SIZE,
+    check_env_options,
+    check_task,
+    register_gym_envs,
+)
 
-# Single source of the task list and horizons (the task classes read their `max_steps` from here).
-SIM_TASK_EPISODE_LENGTH = {"fragile_grasp": 175, "wipe": 150, "pour": 175}
-SIM_FPS = 25
-TACTILE_RAW_SIZE = (128, 96)  # (w, h) of a simulated finger's raw camera frame
-TACTILE_ROI_SIZE = (64, 48)  # (w, h) of the rectified gel patch
-# The sim fingers' shipped calibration files (`<finger>.json`, written by `python -m lerobot_lvtg.sim.fingers`).
-SIM_CALIBRATION_DIR = Path(__file__).parent / "assets" / "calibration"
-STATE_NAMES = ["hand_x", "hand_y", "hand_z", "gripper"]
-OBS_TYPES = ("pixels_agent_pos", "agent_pos")
-TACTILE_OUTPUTS = ("rectified", "raw")
+# Registered here, at plugin import, so `gym.make("gym_lvtg_sim/<task>")` works as for LeRobot's own sims.
+register_gym_envs()
 
 
 @EnvConfig.register_subclass("lvtg_sim")
@@ -71,16 +72,10 @@ class LVTGSimEnvConfig(EnvConfig):
     )
 
     def __post_init__(self):
-        if self.task not in SIM_TASK_EPISODE_LENGTH:
-            raise ValueError(f"`task` must be one of {sorted(SIM_TASK_EPISODE_LENGTH)}, got {self.task!r}")
+        check_task(self.task)
         if self.fps != SIM_FPS:
             raise ValueError(f"`fps` of lvtg_sim is fixed by the simulator at {SIM_FPS}, got {self.fps}")
-        if self.obs_type not in OBS_TYPES:
-            raise ValueError(f"`obs_type` must be one of {list(OBS_TYPES)}, got {self.obs_type!r}")
-        if self.tactile not in TACTILE_OUTPUTS:
-            raise ValueError(f"`tactile` must be one of {list(TACTILE_OUTPUTS)}, got {self.tactile!r}")
-        if self.episode_length is not None and self.episode_length < 1:
-            raise ValueError(f"`episode_length` must be positive, got {self.episode_length}")
+        check_env_options(self.obs_type, self.tactile, self.image_size, self.episode_length)
         self.features["agent_pos"] = PolicyFeature(type=FeatureType.STATE, shape=(4,))
         if self.obs_type == "pixels_agent_pos":
             s = self.image_size
@@ -126,10 +121,8 @@ class LVTGSimEnvConfig(EnvConfig):
 
 
 def make_gym_env(task: str, disable_env_checker: bool, gym_kwargs: dict):
-    """`gym.make("gym_lvtg_sim/<task>", **gym_kwargs)` after registering the ids (runs in each worker)."""
+    """`gym.make("gym_lvtg_sim/<task>", **gym_kwargs)`; registers the ids first (each worker is a new process)."""
     import gymnasium as gym
 
-    from lerobot_lvtg.sim.env import register_gym_envs
-
     register_gym_envs()
-    return gym.make(f"gym_lvtg_sim/{task}", disable_env_checker=disable_env_checker, **gym_kwargs)
+    return gym.make(f"{GYM_NAMESPACE}/{task}", disable_env_checker=disable_env_checker, **gym_kwargs)

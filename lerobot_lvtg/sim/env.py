@@ -24,12 +24,10 @@ import numpy as np
 from gymnasium import spaces
 
 from lerobot_lvtg.constants import TACTILE_LEFT, TACTILE_RIGHT
-from lerobot_lvtg.sim.configuration_lvtg_sim import OBS_TYPES, SIM_FPS, TACTILE_OUTPUTS
+from lerobot_lvtg.sim.constants import SIM_FPS, check_env_options
 from lerobot_lvtg.sim.physics import Physics
 from lerobot_lvtg.sim.scene import TACTILE_CAMERA_DEPTH
 from lerobot_lvtg.sim.tasks import SimTask, task_class
-
-FPS = SIM_FPS
 
 # System packages that provide the software OpenGL MuJoCo renders with, per MUJOCO_GL backend.
 GL_PACKAGES = {"osmesa": "libosmesa6", "egl": "libegl1 libgl1-mesa-dri", "glfw": "libglfw3"}
@@ -68,7 +66,7 @@ class LVTGSimEnv(gym.Env):
     """One simulated LVTG task.
 
     Args:
-        task: One of `lerobot_lvtg.sim.tasks.TASKS` ("fragile_grasp", "wipe", "pour").
+        task: One of `lerobot_lvtg.sim.constants.SIM_TASKS` ("fragile_grasp", "wipe", "pour").
         obs_type: "pixels_agent_pos" (cameras + joint state) or "agent_pos" (joint state only, no rendering;
             for fast expert/baseline evaluation).
         image_size: Height = width of the front (and wrist) RGB camera.
@@ -78,7 +76,7 @@ class LVTGSimEnv(gym.Env):
         render_mode: "rgb_array" (`render()` returns the front camera).
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": FPS}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": SIM_FPS}
 
     def __init__(
         self,
@@ -91,12 +89,7 @@ class LVTGSimEnv(gym.Env):
         render_mode: str = "rgb_array",
     ):
         super().__init__()
-        if obs_type not in OBS_TYPES:
-            raise ValueError(f"`obs_type` must be one of {list(OBS_TYPES)}, got {obs_type!r}")
-        if tactile not in TACTILE_OUTPUTS:
-            raise ValueError(f"`tactile` must be one of {list(TACTILE_OUTPUTS)}, got {tactile!r}")
-        if image_size < 16:
-            raise ValueError(f"`image_size` must be >= 16, got {image_size}")
+        check_env_options(obs_type, tactile, image_size, episode_length)
         cls = task_class(task)
         self.task_name = task
         self.obs_type = obs_type
@@ -245,21 +238,4 @@ class LVTGSimEnv(gym.Env):
             self._renderers = None
 
 
-def register_gym_envs() -> None:
-    """Register ``gym_lvtg_sim/<task>`` for every task (idempotent)."""
-    from gymnasium.envs.registration import registry
-
-    from lerobot_lvtg.sim.tasks import TASKS
-
-    for name, cls in TASKS.items():
-        env_id = f"gym_lvtg_sim/{name}"
-        if env_id not in registry:
-            gym.register(
-                id=env_id,
-                entry_point="lerobot_lvtg.sim.env:LVTGSimEnv",
-                kwargs={"task": name},
-                max_episode_steps=cls.max_steps,
-            )
-
-
-__all__ = ["LVTGSimEnv", "check_rendering_backend", "register_gym_envs"]
+__all__ = ["LVTGSimEnv", "check_rendering_backend"]

@@ -11,6 +11,7 @@ constant over a grid on tuning seeds disjoint from the evaluation seeds.
 from __future__ import annotations
 
 import abc
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -213,15 +214,24 @@ EXPERTS: dict[str, type[Controller]] = {
     WipeTask.name: WipeExpert,
     PourTask.name: PourExpert,
 }
-BLIND: dict[str, tuple[type[Controller], str, tuple[float, ...]]] = {
-    # task: (controller, parameter name, grid searched by `tune_blind`)
-    FragileGraspTask.name: (
-        FixedSqueezeBlind,
-        "squeeze",
-        tuple(np.round(np.arange(0.001, 0.0071, 0.0005), 5)),
+
+
+@dataclass(frozen=True)
+class BlindStrategy:
+    """A task's touch-blind baseline: its controller, the constant it commits to, and the grid of values
+    `tune_blind` searches."""
+
+    controller: type[Controller]
+    parameter: str
+    grid: tuple[float, ...]
+
+
+BLIND: dict[str, BlindStrategy] = {
+    FragileGraspTask.name: BlindStrategy(
+        FixedSqueezeBlind, "squeeze", tuple(np.round(np.arange(0.001, 0.0071, 0.0005), 5))
     ),
-    WipeTask.name: (WipeBlind, "press", tuple(np.round(np.arange(0.002, 0.0161, 0.001), 5))),
-    PourTask.name: (PourBlind, "squeeze", tuple(np.round(np.arange(0.001, 0.0091, 0.0005), 5))),
+    WipeTask.name: BlindStrategy(WipeBlind, "press", tuple(np.round(np.arange(0.002, 0.0161, 0.001), 5))),
+    PourTask.name: BlindStrategy(PourBlind, "squeeze", tuple(np.round(np.arange(0.001, 0.0091, 0.0005), 5))),
 }
 
 
@@ -274,5 +284,6 @@ def make_expert(
 
 
 def make_blind(task: SimTask, value: float, rng: np.random.Generator | None = None) -> Controller:
-    cls, param, _ = BLIND[task.name]
-    return cls(task, rng, **{param: value})
+    """The task's touch-blind baseline committed to `value` (its squeeze or pressing depth, m)."""
+    strategy = BLIND[task.name]
+    return strategy.controller(task, rng, **{strategy.parameter: value})

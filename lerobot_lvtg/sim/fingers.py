@@ -28,7 +28,7 @@ from functools import cached_property
 import cv2
 import numpy as np
 
-from lerobot_lvtg.sim.configuration_lvtg_sim import SIM_CALIBRATION_DIR, TACTILE_RAW_SIZE, TACTILE_ROI_SIZE
+from lerobot_lvtg.sim.constants import SIM_CALIBRATION_DIR, TACTILE_RAW_SIZE, TACTILE_ROI_SIZE
 from lerobot_lvtg.tactile.calibration import TactileCalibration
 from lerobot_lvtg.tactile.rectify import TactileRectifier, raw_to_undistorted, roi_transform
 

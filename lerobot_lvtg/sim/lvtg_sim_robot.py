@@ -15,7 +15,7 @@ from lerobot.robots.robot import Robot
 from lerobot_lvtg.cameras.lvtg.configuration_lvtg import parse_push_path
 from lerobot_lvtg.cameras.lvtg.push_source import PushChannel, open_push_channels
 from lerobot_lvtg.sim.config_lvtg_sim_robot import LVTGSimRobotConfig
-from lerobot_lvtg.sim.configuration_lvtg_sim import STATE_NAMES, TACTILE_RAW_SIZE
+from lerobot_lvtg.sim.constants import STATE_NAMES, TACTILE_RAW_SIZE
 
 logger = logging.getLogger(__name__)
 
@@ -43,7 +43,7 @@ def connected_sim(device_id: str | None) -> LVTGSimRobot:
     if robot is None:
         raise RuntimeError(
             f"no connected lvtg_sim robot with id {key!r} in this process (known: {sorted(_SIMS)}); give "
-            "--robot.type=lvtg_sim and --teleop.type=lvtg_sim_expert the same `id`"
+            "--robot.type=lvtg_sim and --teleop.type=lvtg_sim_scripted the same `id`"
         )
     return robot
 
@@ -173,8 +173,13 @@ class LVTGSimRobot(Robot):
         self._tactile[name] = frame
         del self._pending[name]
 
+    @property
+    def episode_seed(self) -> int:
+        """The env seed of the current episode (`config.seed` + episode index)."""
+        return self.config.seed + self.episode
+
     def _reset(self) -> None:
-        obs, self.last_info = self.env.reset(seed=self.config.seed + self.episode)
+        obs, self.last_info = self.env.reset(seed=self.episode_seed)
         self._set_obs(obs)
         self.episode_done = False
 
@@ -211,7 +216,7 @@ class LVTGSimRobot(Robot):
             self.episode_done = True
             outcome = {
                 "episode": self.episode,
-                "seed": self.config.seed + self.episode,
+                "seed": self.episode_seed,
                 **self.last_info,
                 "state": [float(v) for v in self._obs["agent_pos"]],
             }

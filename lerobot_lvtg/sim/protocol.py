@@ -34,9 +34,10 @@ from pathlib import Path
 
 import numpy as np
 
+from lerobot_lvtg.sim.constants import SIM_TASKS
 from lerobot_lvtg.utils.io import write_json_atomic
 
-TASKS = ("fragile_grasp", "wipe", "pour")
+TASKS = SIM_TASKS
 VARIANTS = ("none", "raw", "pretrained")
 # Variants beyond the paper's three (off by default): the pretrained encoder's tactile feature-map cells as
 # extra tokens, to measure whether a richer view of the frozen encoder makes the policy read touch.

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from lerobot_lvtg.sim.constants import SIM_FPS
 from lerobot_lvtg.sim.env import LVTGSimEnv
 from lerobot_lvtg.sim.experts import BLIND, make_blind, make_expert
 
@@ -22,10 +23,17 @@ class EpisodeResult:
     failure: str
     params: dict = field(default_factory=dict)
 
+    @classmethod
+    def from_info(cls, seed: int, info: dict, params: dict) -> EpisodeResult:
+        """The result of an episode from the env's last `info` and the task's hidden parameters."""
+        return cls(
+            seed=int(seed), success=bool(info["is_success"]), steps=int(info["step"]),
+            slip_count=int(info["slip_count"]), damage_count=int(info["damage_count"]), failure=info["failure"],
+            params=dict(params),
+        )  # fmt: skip
+
     @property
     def duration_s(self) -> float:
-        from lerobot_lvtg.sim.configuration_lvtg_sim import SIM_FPS
-
         return self.steps / SIM_FPS
 
 
@@ -68,10 +76,7 @@ def run_episode(env: LVTGSimEnv, controller: str, seed: int, blind_value: float 
         obs, _, terminated, truncated, info = env.step(action)
         if terminated or truncated:
             break
-    result = EpisodeResult(
-        seed=seed, success=bool(info["is_success"]), steps=int(info["step"]), slip_count=info["slip_count"],
-        damage_count=info["damage_count"], failure=info["failure"], params=dict(env.sim_task.params),
-    )  # fmt: skip
+    result = EpisodeResult.from_info(seed, info, env.sim_task.params)
     if not record:
         return result, None
     frames = {"agent_pos": np.stack(states), "action": np.stack(actions)}
@@ -100,7 +105,7 @@ def tune_blind(task: str, seeds) -> tuple[float, dict[float, float]]:
     Returns:
         The best value and the success rate of every grid value.
     """
-    grid = BLIND[task][2]
+    grid = BLIND[task].grid
     rates = {}
     for value in grid:
         results = run_episodes(task, "blind", seeds, blind_value=float(value))

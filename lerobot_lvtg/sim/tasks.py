@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from lerobot_lvtg.sim.configuration_lvtg_sim import SIM_TASK_EPISODE_LENGTH
+from lerobot_lvtg.sim.constants import SIM_TASK_EPISODE_LENGTH, check_task
 from lerobot_lvtg.sim.physics import Physics
 from lerobot_lvtg.sim.scene import FINGER_LENGTH, FINGER_MASS, HAND_START_Z, PAD_HEIGHT, ObjectSpec
 
@@ -401,6 +401,4 @@ TASKS: dict[str, type[SimTask]] = {t.name: t for t in (FragileGraspTask, WipeTas
 
 def task_class(name: str) -> type[SimTask]:
     """The task class for a name, with an error listing the valid names."""
-    if name not in TASKS:
-        raise ValueError(f"unknown lvtg_sim task {name!r}; available tasks: {sorted(TASKS)}")
-    return TASKS[name]
+    return TASKS[check_task(name)]

@@ -16,9 +16,7 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import shutil
-import uuid
 from pathlib import Path
 
 import cv2
@@ -45,6 +43,7 @@ from lerobot_lvtg.tactile.calibration import CalibrationError, TactileCalibratio
 from lerobot_lvtg.tactile.enhance import TactileEnhancer
 from lerobot_lvtg.tactile.rectify import TactileRectifier
 from lerobot_lvtg.utils.errors import OutputExistsError
+from lerobot_lvtg.utils.io import StagedDir
 
 logger = logging.getLogger(__name__)
 # LeRobot's default image-stat quantiles (the stats columns already in the episode metadata say which).
@@ -178,9 +177,8 @@ def convert_dataset(
             skipped += [name for name in names if name in video_keys]
         return skipped
 
-    tmp_root = dst_root.parent / f".{dst_root.name}.partial-{uuid.uuid4().hex[:8]}"
-    dst_root.parent.mkdir(parents=True, exist_ok=True)
-    try:
+    with StagedDir(dst_root, create=False) as stage:
+        tmp_root = stage.path
         shutil.copytree(src_root, tmp_root, ignore=ignore)
         per_episode = _convert_data_files(
             tmp_root, transforms, video_keys, decoder, info["total_frames"], show_progress
@@ -196,10 +194,7 @@ def convert_dataset(
         stored.update(dict(resolved.values()))
         marks = {**representations, **{camera: "enhanced" for camera, _ in resolved.values()}}
         save_dataset_calibrations(tmp_root, stored, representations=marks)
-        os.replace(tmp_root, dst_root)
-    except BaseException:
-        shutil.rmtree(tmp_root, ignore_errors=True)
-        raise
+        stage.commit()
     logger.info(f"wrote {dst_root} with enhanced {sorted(resolved)}")
     return dst_root
 

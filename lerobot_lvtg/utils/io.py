@@ -1,8 +1,9 @@
-"""Atomic file writers: a reader (or a crash) sees the old file or the new one, never a partial one.
+"""Atomic writers: a reader (or a crash) sees the old file or folder or the new one, never a partial one.
 
-Each writer puts the bytes in a temporary file in the destination folder, fsyncs it, and renames it over the
-destination (`os.replace`, atomic on POSIX within one file system). On any error, including one while
-serialising, the destination is left as it was and the temporary file is removed.
+Each file writer puts the bytes in a temporary file in the destination folder, fsyncs it, and renames it
+over the destination (`os.replace`, atomic on POSIX within one file system). On any error, including one
+while serialising, the destination is left as it was and the temporary file is removed. Whole folders
+(datasets, demo runs) are built in a `StagedDir` and renamed into place the same way.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import json
 import math
 import os
 import re
+import shutil
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -20,6 +22,7 @@ import cv2
 import numpy as np
 
 from lerobot_lvtg.utils.errors import NotWritableError
+from lerobot_lvtg.utils.paths import replace_dir
 
 # `mkstemp` creates 0600 files; give written files the usual mode (0666 minus the umask) instead. Reading the
 # umask means setting it, so this is done once at import, not per write (that would race with other threads).
@@ -110,3 +113,61 @@ def write_png_atomic(path: str | Path, image_rgb: np.ndarray) -> None:
     if not ok:
         raise OSError(f"could not encode PNG for {path}")
     write_bytes_atomic(path, buf.tobytes())
+
+
+class StagedDir:
+    """A hidden sibling of `dest`, `.<name>.tmp-<pid>`, in which a folder is built and then renamed to `dest`.
+
+    Use as a context manager: `commit()` renames the staged folder (or a folder inside it) to `dest`;
+    leaving the block, with or without an exception, removes whatever is left of the staging folder. A
+    killed run leaves only the staging folder, which `remove_stale_temp_dirs(dest.parent, f".{name}.tmp")`
+    removes once its process is gone.
+
+    Args:
+        dest: The folder to produce.
+        replace: `commit()` replaces an existing `dest` (`replace_dir`: the old folder stays in place until
+            the new one is complete); otherwise an existing `dest` is refused.
+        create: Create the (empty) staging folder; False leaves it to the caller (e.g. `shutil.copytree`,
+            or LeRobot's `LeRobotDataset.create`, which both refuse an existing folder).
+    """
+
+    def __init__(self, dest: str | Path, *, replace: bool = False, create: bool = True):
+        self.dest = Path(dest)
+        self.replace = replace
+        self.path = self.dest.with_name(f".{self.dest.name}.tmp-{os.getpid()}")
+        self.committed = False
+        try:
+            self.dest.parent.mkdir(parents=True, exist_ok=True)
+            shutil.rmtree(self.path, ignore_errors=True)
+            if create:
+                self.path.mkdir()
+        except (PermissionError, NotADirectoryError) as e:
+            raise NotWritableError(
+                f"cannot write {self.dest}: folder {self.dest.parent} is not writable ({e.strerror})"
+            ) from None
+
+    def __enter__(self) -> StagedDir:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.abort()
+
+    def commit(self, built: str | Path | None = None) -> Path:
+        """Rename `built` (default: the staging folder itself) to `dest`; returns `dest`.
+
+        Raises:
+            FileExistsError: `dest` exists and `replace` is false.
+        """
+        built = Path(built) if built is not None else self.path
+        if self.replace:
+            replace_dir(built, self.dest)
+        elif self.dest.exists():
+            raise FileExistsError(f"{self.dest} appeared while it was being written; not overwriting it")
+        else:
+            os.rename(built, self.dest)
+        self.committed = True
+        return self.dest
+
+    def abort(self) -> None:
+        """Remove the staging folder (what is left of it after a commit of a folder inside it)."""
+        shutil.rmtree(self.path, ignore_errors=True)

@@ -45,3 +45,35 @@ def test_cpu_profile_is_small_and_cli_overridable(monkeypatch, variant):
     assert cfg.steps == 7  # the command line wins over the file
     # Reactive execution: a fresh chunk every control step, ensembled (ACT's temporal ensembling).
     assert (p.temporal_ensemble_coeff, p.n_action_steps, p.chunk_size) == (0.01, 1, 20)
+
+
+def test_training_preset_is_acts_adamw_with_the_fused_kernel(monkeypatch):
+    import torch
+    from lerobot.optim.optimizers import AdamWConfig
+
+    from lerobot_lvtg.policies.act_lvtg.configuration_act_lvtg import FusedAdamWConfig
+
+    cfg = _load(monkeypatch, "act_lvtg_raw_cpu.json")
+    cfg.validate()  # fills cfg.optimizer from the policy's preset, as lerobot-train does
+    p = cfg.policy
+    assert isinstance(cfg.optimizer, FusedAdamWConfig) and cfg.optimizer.type == "adamw_fused"
+    assert (cfg.optimizer.lr, cfg.optimizer.weight_decay) == (p.optimizer_lr, p.optimizer_weight_decay)
+    # Switched off: exactly ACT's own preset.
+    p.optimizer_fused = False
+    assert type(p.get_optimizer_preset()) is AdamWConfig
+
+    # Same update as LeRobot's (for-loop) AdamW, to float rounding, over a few steps of random gradients.
+    torch.manual_seed(0)
+    params = [torch.nn.Parameter(torch.randn(7, 5)), torch.nn.Parameter(torch.randn(3))]
+    twins = [torch.nn.Parameter(q.detach().clone()) for q in params]
+    fused = FusedAdamWConfig(lr=1e-2, weight_decay=1e-2).build(params)
+    plain = AdamWConfig(lr=1e-2, weight_decay=1e-2).build(twins)
+    assert fused.defaults["fused"] is True and not plain.defaults.get("fused")
+    for _ in range(5):
+        for a, b in zip(params, twins, strict=True):
+            a.grad = torch.randn_like(a)
+            b.grad = a.grad.clone()
+        fused.step()
+        plain.step()
+    for a, b in zip(params, twins, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)

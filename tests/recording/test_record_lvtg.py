@@ -7,7 +7,6 @@ selection of the files an `upload_folder` of the dataset root would send."""
 
 import json
 import sys
-from pathlib import Path
 from types import SimpleNamespace
 
 import huggingface_hub
@@ -188,7 +187,7 @@ def test_tactile_features_need_the_camera(tmp_path):
         tactile_features_as_images(features, ["tactile_left"])
 
 
-def test_resume_is_refused_with_a_clear_error(tmp_path):
+def test_resume_of_a_folder_that_is_no_dataset_is_refused_with_a_clear_error(tmp_path):
     from lerobot.scripts import lerobot_record
 
     from lerobot_lvtg.cameras.lvtg.recording import lvtg_recording_dataset_class
@@ -196,11 +195,13 @@ def test_resume_is_refused_with_a_clear_error(tmp_path):
     cal_path = make_calibration().save(tmp_path / "c.json")
     finger = LVTGCameraConfig(index_or_path=tmp_path, fps=30, width=96, height=72, calibration_path=cal_path)
     dataset_class = lvtg_recording_dataset_class({"tactile_left": finger})
+    original_check = lerobot_record.sanity_check_dataset_robot_compatibility
     with (
-        lerobot_record_dataset_class(dataset_class),
-        pytest.raises(ValueError, match="does not support --resume"),
+        lerobot_record_dataset_class(dataset_class, ["tactile_left"]),
+        pytest.raises(ValueError, match=r"`dataset.root`: .* is not a LeRobot dataset \(no meta/info.json\)"),
     ):
         lerobot_record.LeRobotDataset.resume(REPO_ID, root=tmp_path)
     assert lerobot_record.LeRobotDataset is LeRobotDataset  # restored after the block
+    assert lerobot_record.sanity_check_dataset_robot_compatibility is original_check
+    assert not (tmp_path / "meta").exists()
     assert isinstance(TactileCalibration.load(cal_path), TactileCalibration)
-    assert Path(cal_path).is_file()

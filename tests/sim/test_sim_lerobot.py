@@ -20,11 +20,8 @@ from lerobot_lvtg.constants import TACTILE_LEFT, TACTILE_RIGHT
 from lerobot_lvtg.datasets.tactile_calibration import load_dataset_calibrations
 from lerobot_lvtg.scripts.lvtg_sim_generate import GenerateDatasetConfig, SimGenerateConfig, generate
 from lerobot_lvtg.sim.config_lvtg_sim_robot import LVTGSimRobotConfig, sim_tactile_camera, sim_tactile_cameras
-from lerobot_lvtg.sim.configuration_lvtg_sim import (
-    SIM_CALIBRATION_DIR,
-    SIM_TASK_EPISODE_LENGTH,
-    LVTGSimEnvConfig,
-)
+from lerobot_lvtg.sim.configuration_lvtg_sim import LVTGSimEnvConfig
+from lerobot_lvtg.sim.constants import SIM_CALIBRATION_DIR, SIM_TASK_EPISODE_LENGTH
 from lerobot_lvtg.sim.env import LVTGSimEnv
 from lerobot_lvtg.sim.fingers import sim_finger_calibration
 from lerobot_lvtg.sim.rollout import run_episode
@@ -226,7 +223,7 @@ def _record_args(tmp_path, name: str, *extra: str) -> list[str]:
     """`lerobot-record` arguments for the sim robot + expert, as on the command line."""
     return [
         "--robot.type=lvtg_sim", "--robot.id=rec", "--robot.task=fragile_grasp", "--robot.image_size=32",
-        f"--robot.calibration_dir={tmp_path / 'c'}", "--teleop.type=lvtg_sim_expert", "--teleop.id=rec",
+        f"--robot.calibration_dir={tmp_path / 'c'}", "--teleop.type=lvtg_sim_scripted", "--teleop.id=rec",
         f"--teleop.calibration_dir={tmp_path / 'c'}", f"--dataset.repo_id=local/{name}",
         "--dataset.single_task=grasp", f"--dataset.root={tmp_path / name}", "--dataset.num_episodes=1",
         "--dataset.reset_time_s=0", "--dataset.push_to_hub=false", "--dataset.fps=25", "--play_sounds=false",
@@ -388,9 +385,9 @@ def test_teleop_without_its_robot_names_the_id(tmp_path):
     from lerobot.robots.utils import make_robot_from_config
     from lerobot.teleoperators.utils import make_teleoperator_from_config
 
-    from lerobot_lvtg.sim.config_lvtg_sim_expert import LVTGSimExpertConfig
+    from lerobot_lvtg.sim.config_lvtg_sim_scripted import LVTGSimScriptedConfig
 
-    teleop = make_teleoperator_from_config(LVTGSimExpertConfig(id="lonely", calibration_dir=tmp_path))
+    teleop = make_teleoperator_from_config(LVTGSimScriptedConfig(id="lonely", calibration_dir=tmp_path))
     teleop.connect()
     with pytest.raises(RuntimeError, match="'lonely'"):
         teleop.get_action()

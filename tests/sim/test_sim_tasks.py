@@ -13,7 +13,7 @@ SEEDS = range(500, 512)  # fixed evaluation seeds for the rate checks
 @pytest.mark.parametrize("task", ["fragile_grasp", "wipe", "pour"])
 def test_expert_succeeds_and_best_blind_constant_is_far_below(task):
     expert = np.mean([r.success for r in run_episodes(task, "expert", SEEDS)])
-    grid = BLIND[task][2][1::3]  # every third value of the tuning grid (covers its best region)
+    grid = BLIND[task].grid[1::3]  # every third value of the tuning grid (covers its best region)
     blind = max(np.mean([r.success for r in run_episodes(task, "blind", SEEDS, float(v))]) for v in grid)
     assert expert >= 11 / 12
     # The best *fixed* squeeze / depth, chosen with hindsight on these very seeds, still fails often.

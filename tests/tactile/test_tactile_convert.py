@@ -93,7 +93,7 @@ def test_cli_converts_losslessly_and_copies_the_rest(source, tmp_path, monkeypat
         np.array(stats[TACTILE_LEFT_KEY]["max"]).ravel(), frames.max(axis=(0, 1, 2)) / 255, atol=1e-6
     )
     assert load_dataset_representations(out) == {"tactile_left": "enhanced", "tactile_right": "enhanced"}
-    assert not list(tmp_path.glob(".enhanced.partial-*"))
+    assert not list(tmp_path.glob(".enhanced.tmp-*"))
 
 
 def test_converted_equals_processor_step_output(source, tmp_path):

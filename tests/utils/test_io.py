@@ -1,4 +1,4 @@
-"""The atomic writers: exact JSON layout, NaN as null, failures keep the old file, lossless PNG."""
+"""The atomic writers: exact JSON layout, NaN as null, failures keep the old file, lossless PNG, staged folders."""
 
 import json
 import math
@@ -10,7 +10,13 @@ import pytest
 from PIL import Image
 
 import lerobot_lvtg.utils.io as lvtg_io
-from lerobot_lvtg.utils.io import write_bytes_atomic, write_json_atomic, write_png_atomic, write_text_atomic
+from lerobot_lvtg.utils.io import (
+    StagedDir,
+    write_bytes_atomic,
+    write_json_atomic,
+    write_png_atomic,
+    write_text_atomic,
+)
 
 
 def _no_constants(token: str):
@@ -129,3 +135,49 @@ def test_png_round_trip_is_bit_exact(tmp_path):
     write_png_atomic(path, image[:, ::-1])  # a non-contiguous view is fine
     np.testing.assert_array_equal(np.asarray(Image.open(path).convert("RGB")), image[:, ::-1])
     assert os.listdir(tmp_path) == ["ref.png"]
+
+
+def test_staged_dir_appears_only_when_committed_and_leaves_nothing_behind(tmp_path):
+    dest = tmp_path / "out"
+    with StagedDir(dest) as stage:
+        (stage.path / "a.txt").write_text("new")
+        assert not dest.exists()  # nothing at the destination until the commit
+        stage.commit()
+    assert (dest / "a.txt").read_text() == "new"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_staged_dir_failure_keeps_the_old_folder_and_removes_the_staging(tmp_path):
+    dest = tmp_path / "out"
+    dest.mkdir()
+    (dest / "old.txt").write_text("old")
+    with pytest.raises(RuntimeError, match="boom"), StagedDir(dest, replace=True) as stage:
+        (stage.path / "half.txt").write_text("half")
+        raise RuntimeError("boom")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+    assert sorted(p.name for p in dest.iterdir()) == ["old.txt"]
+
+
+def test_staged_dir_replaces_only_with_replace_and_commits_an_inner_folder(tmp_path):
+    dest = tmp_path / "out"
+    dest.mkdir()
+    (dest / "old.txt").write_text("old")
+    with StagedDir(dest) as stage:
+        (stage.path / "x").write_text("x")
+        with pytest.raises(FileExistsError, match=str(dest)):
+            stage.commit()
+    assert sorted(p.name for p in dest.iterdir()) == ["old.txt"]
+    with StagedDir(dest, replace=True) as stage:
+        built = stage.path / "dataset"
+        built.mkdir()
+        (built / "new.txt").write_text("new")
+        (stage.path / "scratch.txt").write_text("scratch")  # beside the committed folder: removed
+        stage.commit(built)
+    assert sorted(p.name for p in dest.iterdir()) == ["new.txt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_staged_dir_without_create_leaves_the_folder_to_the_caller(tmp_path):
+    stage = StagedDir(tmp_path / "sub" / "out", create=False)
+    assert not stage.path.exists() and stage.path.parent == tmp_path / "sub"
+    assert stage.path.name == f".out.tmp-{os.getpid()}"  # what remove_stale_temp_dirs recognises

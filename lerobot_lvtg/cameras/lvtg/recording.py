@@ -16,7 +16,13 @@ that module, for the duration of the call, by a subclass (`lvtg_recording_datase
   `save_dataset_calibrations`: JSON + content hash + reference PNG), plus `meta/lvtg_recording.json`
   (output mode and storage per finger), before the first frame, so `push_to_hub` (which uploads the
   whole root except `images/`) always uploads them, and
-* names the calibrations in the dataset card written by `push_to_hub`.
+* names the calibrations in the dataset card written by `push_to_hub`,
+* closes the data and episode-metadata files after every saved episode, so a killed recording keeps
+  every completed episode (`lerobot_lvtg.datasets.interrupted`), and
+* resumes (`--resume=true`): removes what an interrupted episode left, checks that the fingers, their
+  output and storage and their calibrations are those the dataset was recorded with (a changed
+  calibration is refused, naming the camera and what differs, unless `per_episode_calibration=True`
+  records it for the new episodes in `meta/lvtg_calibration/sessions.json`), then appends episodes.
 """
 
 from __future__ import annotations
@@ -34,12 +40,19 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.utils.constants import OBS_IMAGES
 
 from lerobot_lvtg.cameras.lvtg.configuration_lvtg import LVTGCameraConfig
+from lerobot_lvtg.datasets.interrupted import make_episode_durable, recover_interrupted_recording
 from lerobot_lvtg.datasets.tactile_calibration import (
+    INDEX_FILE,
+    SESSIONS_FILE,
+    calibration_differences,
     dataset_calibration_dir,
     load_dataset_calibrations,
+    load_episode_calibrations,
     save_dataset_calibrations,
+    save_session_calibrations,
 )
-from lerobot_lvtg.tactile.calibration import TactileCalibration
+from lerobot_lvtg.tactile.calibration import CalibrationError, TactileCalibration
+from lerobot_lvtg.utils.errors import UsageError
 from lerobot_lvtg.utils.io import write_json_atomic
 from lerobot_lvtg.utils.values import require_finite_frame
 
@@ -149,8 +162,82 @@ def dataset_card_description(root: str | Path) -> str:
     return "\n".join(lines)
 
 
+def check_resume_compatible(
+    root: str | Path,
+    cameras: dict[str, LVTGCameraConfig],
+    calibrations: dict[str, TactileCalibration],
+    tactile_video: bool = False,
+    per_episode_calibration: bool = False,
+) -> dict[str, TactileCalibration]:
+    """Check that a resumed recording adds episodes like those already in the dataset at `root`.
+
+    Returns the calibrations that changed since the dataset's last session (empty unless
+    `per_episode_calibration`).
+
+    Raises:
+        UsageError: The fingers, their output mode or their storage differ from the dataset's.
+        CalibrationError: A finger's calibration differs from the one its episodes were recorded with (the
+            camera and the differing fields are named), and `per_episode_calibration` is false.
+    """
+    root = Path(root)
+    recording_path = root / "meta" / RECORDING_FILE
+    if not recording_path.is_file():
+        if cameras:
+            raise UsageError(
+                f"`dataset.root`: {root} was not recorded with lvtg-record (no meta/{RECORDING_FILE}), so its "
+                f"tactile storage and calibrations are unknown: record into a new dataset"
+            )
+        return {}
+    recorded = json.loads(recording_path.read_text())["cameras"]
+    if set(recorded) != set(cameras):
+        raise UsageError(
+            f"`robot.cameras`: the lvtg cameras {sorted(cameras)} are not those {root} was recorded with "
+            f"({sorted(recorded)})"
+        )
+    storage = "video" if tactile_video else "image"
+    for name, cam in cameras.items():
+        entry = recorded[name]
+        if entry["output"] != cam.output:
+            raise UsageError(
+                f"`robot.cameras.{name}.output`: {cam.output!r}, but the dataset's {name} frames are "
+                f"{entry['output']!r}"
+            )
+        if entry["storage"] != storage:
+            raise UsageError(
+                f"`tactile_video`: camera {name!r} is stored as {entry['storage']!r} in {root}, this session "
+                f"would store {storage!r}; pass --tactile_video={str(entry['storage'] == 'video').lower()}"
+            )
+    previous = {n: cals[-1] for n, cals in load_episode_calibrations(root).items() if cals}
+    if not previous:  # no episode completed yet: the calibrations of the index
+        previous = load_dataset_calibrations(root)
+    changed = {}
+    for name in cameras:
+        old, new = previous.get(name), calibrations.get(name)
+        if old is None and new is None:
+            continue
+        if old is None or new is None:
+            raise CalibrationError(
+                f"camera {name!r}: the dataset {'has no' if old is None else 'has a'} calibration for it, this "
+                f"session {'has one' if old is None else 'has none'} (`robot.cameras.{name}.calibration_path`)"
+            )
+        differences = calibration_differences(old, new)
+        if not differences:
+            continue
+        if not per_episode_calibration:
+            where = SESSIONS_FILE if (dataset_calibration_dir(root) / SESSIONS_FILE).is_file() else INDEX_FILE
+            raise CalibrationError(
+                f"camera {name!r}: calibration {cameras[name].calibration_path} differs from the one "
+                f"{root} was recorded with (meta/{dataset_calibration_dir(root).name}/{where}): "
+                + "; ".join(differences)
+                + ". Use the original calibration file, record into a new dataset, or pass "
+                "--per_episode_calibration=true to store it for the new episodes"
+            )
+        changed[name] = new
+    return changed
+
+
 def lvtg_recording_dataset_class(
-    cameras: dict[str, LVTGCameraConfig], tactile_video: bool = False
+    cameras: dict[str, LVTGCameraConfig], tactile_video: bool = False, per_episode_calibration: bool = False
 ) -> type[LeRobotDataset]:
     """A `LeRobotDataset` subclass whose `create` stores the given fingers losslessly with calibrations.
 
@@ -177,13 +264,31 @@ def lvtg_recording_dataset_class(
             require_finite_frame(frame, where)
             super().add_frame(frame)
 
+        def save_episode(self, *args: Any, **kwargs: Any) -> None:
+            super().save_episode(*args, **kwargs)
+            make_episode_durable(self)
+
         @classmethod
-        def resume(cls, *args: Any, **kwargs: Any) -> LeRobotDataset:
-            # `record()` checks a resumed dataset against features built with one `use_videos` for all
-            # cameras (in `record()`), which a mixed image/video dataset never matches.
-            raise ValueError(
-                "lvtg-record does not support --resume=true: record into a new dataset and merge them."
+        def resume(cls, repo_id: str, root: str | Path | None = None, **kwargs: Any) -> LeRobotDataset:
+            if root is None:
+                raise UsageError("`dataset.root`: --resume=true needs the folder of the dataset to append to")
+            if not (Path(root) / "meta" / "info.json").is_file():
+                raise UsageError(
+                    f"`dataset.root`: {root} is not a LeRobot dataset (no meta/info.json): nothing to resume"
+                )
+            recover_interrupted_recording(root)
+            changed = check_resume_compatible(
+                root, cameras, calibrations, tactile_video, per_episode_calibration
             )
+            dataset = super().resume(repo_id, root=root, **kwargs)
+            if changed:
+                save_session_calibrations(dataset.root, dataset.meta.total_episodes, changed)
+                logger.warning(
+                    f"{sorted(changed)}: calibration changed; episodes from {dataset.meta.total_episodes} on use "
+                    f"the new one (meta/{dataset_calibration_dir(dataset.root).name}/{SESSIONS_FILE})"
+                )
+            logger.info(f"resuming {dataset.root} after episode {dataset.meta.total_episodes - 1}")
+            return dataset
 
         def push_to_hub(self, *args: Any, **kwargs: Any) -> None:
             description = dataset_card_description(self.root)
@@ -195,24 +300,43 @@ def lvtg_recording_dataset_class(
 
 
 @contextlib.contextmanager
-def lerobot_record_dataset_class(dataset_class: type[LeRobotDataset]) -> Iterator[None]:
-    """Make LeRobot's `record()` use `dataset_class` for `LeRobotDataset` within the block."""
+def lerobot_record_dataset_class(
+    dataset_class: type[LeRobotDataset], tactile_image_cameras: list[str] | None = None
+) -> Iterator[None]:
+    """Make LeRobot's `record()` use `dataset_class` for `LeRobotDataset` within the block.
+
+    `record()` checks a resumed dataset against features built with one `use_videos` for every camera;
+    within the block that check sees `tactile_image_cameras` as the lossless images they are stored as.
+    """
     from lerobot.scripts import lerobot_record
 
-    original = lerobot_record.LeRobotDataset
+    original, original_check = (
+        lerobot_record.LeRobotDataset,
+        lerobot_record.sanity_check_dataset_robot_compatibility,
+    )
+
+    def sanity_check(dataset, robot, fps, features):
+        original_check(dataset, robot, fps, tactile_features_as_images(features, tactile_image_cameras or []))
+
     lerobot_record.LeRobotDataset = dataset_class
+    lerobot_record.sanity_check_dataset_robot_compatibility = sanity_check
     try:
         yield
     finally:
         lerobot_record.LeRobotDataset = original
+        lerobot_record.sanity_check_dataset_robot_compatibility = original_check
 
 
-def record_with_lvtg(cfg: Any, tactile_video: bool = False, **record_kwargs: Any) -> LeRobotDataset:
+def record_with_lvtg(
+    cfg: Any, tactile_video: bool = False, per_episode_calibration: bool = False, **record_kwargs: Any
+) -> LeRobotDataset:
     """Run LeRobot's `record(cfg)` with the LVTG fingers stored losslessly and their calibrations saved.
 
     Args:
         cfg: LeRobot's `RecordConfig` (exactly that type: `parser.wrap` re-parses the CLI otherwise).
         tactile_video: Store the fingers as video like the other cameras (lossy with the default AV1).
+        per_episode_calibration: On `--resume`, accept a calibration that changed since the dataset was
+            recorded and store it for the new episodes (otherwise it is refused).
         record_kwargs: Passed to `record()` (the optional processor pipelines).
 
     Returns:
@@ -225,6 +349,8 @@ def record_with_lvtg(cfg: Any, tactile_video: bool = False, **record_kwargs: Any
     cameras = find_lvtg_cameras(cfg.robot)
     if not cameras:
         logger.warning("the robot has no `lvtg` cameras: recording as plain lerobot-record would")
-    dataset_class = lvtg_recording_dataset_class(cameras, tactile_video=tactile_video)
-    with lerobot_record_dataset_class(dataset_class):
+    dataset_class = lvtg_recording_dataset_class(
+        cameras, tactile_video=tactile_video, per_episode_calibration=per_episode_calibration
+    )
+    with lerobot_record_dataset_class(dataset_class, [] if tactile_video else list(cameras)):
         return record(cfg, **record_kwargs)

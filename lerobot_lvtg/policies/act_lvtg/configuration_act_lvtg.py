@@ -1,6 +1,7 @@
 """Configuration of `act_lvtg`: LeRobot's ACT with a tactile branch (stage 2 of the LVTG paper).
 
-Only the `tactile_*` fields are new; every other field is `ACTConfig`'s
+The new fields are the tactile branch's (`tactile_*`), the image-size check, the state-relative action
+targets and the fused optimiser switch; every other field is `ACTConfig`'s
 (`lerobot/policies/act/configuration_act.py`) and means exactly what it means there.
 """
 
@@ -11,6 +12,7 @@ from typing import Any
 
 from lerobot.configs import FeatureType, PreTrainedConfig
 from lerobot.configs.types import PolicyFeature
+from lerobot.optim.optimizers import AdamWConfig, OptimizerConfig
 from lerobot.policies.act.configuration_act import ACTConfig
 
 from lerobot_lvtg.constants import TACTILE_IMAGE_PREFIX
@@ -19,6 +21,18 @@ TACTILE_MODES = ("none", "raw", "pretrained")
 TACTILE_TOKEN_MODES = ("pooled", "feature_map")
 TACTILE_ENHANCE_MODES = ("auto", "always", "never")
 TACTILE_DIAGNOSTICS = ("none", "zero", "shuffle")
+
+
+@OptimizerConfig.register_subclass("adamw_fused")
+@dataclass
+class FusedAdamWConfig(AdamWConfig):
+    """LeRobot's `AdamWConfig` with PyTorch's fused AdamW kernel (`torch.optim.AdamW(fused=True)`).
+
+    Same update rule; on CPU, PyTorch otherwise loops over the parameters one tensor at a time, which costs
+    about a quarter of a small ACT's training step on 2 cores (see `benchmarks/bench_training.py`).
+    """
+
+    fused: bool = True
 
 
 @PreTrainedConfig.register_subclass("act_lvtg")
@@ -78,6 +92,8 @@ class ACTLVTGConfig(ACTConfig):
             taken relative to state dimension i. See `relative_actions.py`.
         action_feature_names: Names of the action dimensions, filled in from the dataset by LeRobot's
             `make_policy`; leave it unset.
+        optimizer_fused: The training preset's AdamW uses PyTorch's fused kernel (`FusedAdamWConfig`);
+            false: LeRobot's `AdamWConfig`, exactly `act`'s optimiser.
     """
 
     # Tactile branch.
@@ -104,6 +120,8 @@ class ACTLVTGConfig(ACTConfig):
     # Action targets.
     relative_action_joints: list[str] = field(default_factory=list)
     action_feature_names: list[str] | None = None
+    # Training.
+    optimizer_fused: bool = True
 
     def __post_init__(self):
         super().__post_init__()
@@ -123,6 +141,12 @@ class ACTLVTGConfig(ACTConfig):
             raise ValueError(f"`tactile_keys` has duplicates: {self.tactile_keys}.")
         if self.input_image_size is not None and len(self.input_image_size) != 2:
             raise ValueError(f"`input_image_size` must be [height, width]. Got {self.input_image_size}.")
+
+    def get_optimizer_preset(self) -> AdamWConfig:
+        """ACT's AdamW preset (same learning rate and weight decay), with the fused kernel by default."""
+        if not self.optimizer_fused:
+            return super().get_optimizer_preset()
+        return FusedAdamWConfig(lr=self.optimizer_lr, weight_decay=self.optimizer_weight_decay)
 
     @property
     def tactile_features(self) -> dict[str, PolicyFeature]:

@@ -1,6 +1,7 @@
 """Pre/post-processing pipelines of `act_lvtg`, built from LeRobot's default policy steps.
 
-Preprocessor: rename -> batch -> device -> [lvtg_tactile_enhance] -> [lvtg_keep_raw_inputs] -> normalize.
+Preprocessor: rename -> batch -> [lvtg_tactile_frame_check] -> device -> [lvtg_tactile_enhance]
+-> [lvtg_keep_raw_inputs] -> normalize.
 Postprocessor: unnormalize -> cpu (ACT's).
 
 * Tactile keys are left out of the normaliser (`normalize_observation_keys`): LeRobot's
@@ -16,12 +17,15 @@ Postprocessor: unnormalize -> cpu (ACT's).
   (`cfg._runtime_dataset_meta`, set by `lerobot.policies.factory.make_policy`), read with
   `lerobot_lvtg.datasets.tactile_calibration.load_dataset_calibrations`. From then on the step's
   `state_dict()` carries the calibration inside the checkpoint, so inference needs no dataset.
+* `lvtg_tactile_frame_check` (`lerobot_lvtg.tactile.frame_check`) records the size and representation of the
+  training frames and refuses a robot whose tactile frames differ, before the policy runs.
 * In "pretrained" mode `lvtg_keep_raw_inputs` keeps un-normalised copies of the encoder's RGB image and
   state (the encoder owns its normalisation; ACT's backbone needs the normalised ones).
 """
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 from typing import Any
 
@@ -103,6 +107,37 @@ def make_tactile_enhance_step(config: ACTLVTGConfig, dataset_meta: Any | None = 
     return TactileEnhanceStep.from_calibrations(by_key, rectify=stored == {"raw"})
 
 
+def make_tactile_frame_check_step(config: ACTLVTGConfig, dataset_meta: Any | None = None):
+    """The `lvtg_tactile_frame_check` step for the policy's tactile keys, or None when touch is unused.
+
+    The representation of each key's training frames is the one the dataset records
+    (`stored_representations`), else "rectified" when it stores the camera's calibration (as for the
+    enhancement step), else unknown (sizes are checked only).
+    """
+    tactile = config.tactile_features
+    if config.tactile_mode == "none" or not tactile:
+        return None
+    from lerobot_lvtg.datasets.tactile_calibration import load_dataset_calibrations
+    from lerobot_lvtg.tactile.calibration import CalibrationError
+    from lerobot_lvtg.tactile.frame_check import TactileFrameCheckStep, stored_representations
+
+    root = _calibration_root(config, dataset_meta)
+    calibrations, stored = {}, {}
+    if root is not None:
+        stored = stored_representations(root)
+        # Only the sizes are needed here; an unreadable calibration is reported by the enhancement step.
+        with contextlib.suppress(CalibrationError):
+            calibrations = load_dataset_calibrations(root)
+    representations, sizes = {}, {}
+    for key in tactile:
+        camera = key.rsplit(".", 1)[-1]
+        if camera in calibrations:
+            cal = calibrations[camera]
+            sizes[key] = {"image_size": list(cal.image_size), "roi_size": list(cal.roi_size)}
+        representations[key] = stored.get(camera, "rectified" if camera in calibrations else None)
+    return TactileFrameCheckStep.for_features(tactile, representations, sizes)
+
+
 def make_act_lvtg_pre_post_processors(
     config: ACTLVTGConfig,
     dataset_stats: dict[str, dict[str, torch.Tensor]] | None = None,
@@ -122,7 +157,11 @@ def make_act_lvtg_pre_post_processors(
     s = make_default_policy_processor_steps(config, dataset_stats, normalizer_device=config.device)
     tactile = set(config.tactile_features)
     s.normalize.normalize_observation_keys = {key for key in config.input_features if key not in tactile}
-    steps = [s.rename_observations, s.add_batch_dim, s.to_device]
+    steps = [s.rename_observations, s.add_batch_dim]
+    check = make_tactile_frame_check_step(config, dataset_meta)
+    if check is not None:
+        steps.append(check)
+    steps.append(s.to_device)
     enhance = make_tactile_enhance_step(config, dataset_meta)
     if enhance is not None:
         steps.append(enhance)

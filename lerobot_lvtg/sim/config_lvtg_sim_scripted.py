@@ -1,4 +1,4 @@
-"""Config of the scripted sim expert teleoperator (``--teleop.type=lvtg_sim_expert``)."""
+"""Config of the scripted sim teleoperator (``--teleop.type=lvtg_sim_scripted``): the expert or the blind baseline."""
 
 from __future__ import annotations
 
@@ -9,20 +9,21 @@ from lerobot.teleoperators.config import TeleoperatorConfig
 CONTROLLERS = ("expert", "blind")
 
 
-@TeleoperatorConfig.register_subclass("lvtg_sim_expert")
+@TeleoperatorConfig.register_subclass("lvtg_sim_scripted")
 @dataclass
-class LVTGSimExpertConfig(TeleoperatorConfig):
+class LVTGSimScriptedConfig(TeleoperatorConfig):
     """The scripted controller of the `lvtg_sim` robot with the same `id` (they share one sim instance).
 
     Args:
         controller: "expert" (reads touch) or "blind" (the fixed-squeeze / fixed-depth baseline).
         blind_value: The blind baseline's squeeze or pressing depth (m); None = the middle of its grid.
-        seed: Seed of the expert's own randomness (its force targets).
+
+    The controller's own randomness (the expert's force targets) is seeded by the robot's episode seed, so a
+    recorded episode is the one `lvtg-sim-generate` writes for that seed.
     """
 
     controller: str = "expert"
     blind_value: float | None = None
-    seed: int = 0
 
     def __post_init__(self):
         if self.controller not in CONTROLLERS:

@@ -1,27 +1,27 @@
-"""The scripted sim expert as a LeRobot `Teleoperator` (type ``lvtg_sim_expert``)."""
+"""The sim's scripted controllers (expert or touch-blind baseline) as a LeRobot `Teleoperator` (type
+``lvtg_sim_scripted``)."""
 
 from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
 from lerobot.teleoperators.teleoperator import Teleoperator
 
-from lerobot_lvtg.sim.config_lvtg_sim_expert import LVTGSimExpertConfig
+from lerobot_lvtg.sim.config_lvtg_sim_scripted import LVTGSimScriptedConfig
 from lerobot_lvtg.sim.lvtg_sim_robot import ACTION_KEYS, connected_sim
 
 
-class LVTGSimExpert(Teleoperator):
+class LVTGSimScripted(Teleoperator):
     """Reads the privileged state of the `lvtg_sim` robot with the same id and returns the scripted action.
 
     The robot need not be connected when this connects (`lerobot-record` connects the teleop first); the
     sim is looked up at the first `get_action`.
     """
 
-    config_class = LVTGSimExpertConfig
-    name = "lvtg_sim_expert"
+    config_class = LVTGSimScriptedConfig
+    name = "lvtg_sim_scripted"
 
-    def __init__(self, config: LVTGSimExpertConfig):
+    def __init__(self, config: LVTGSimScriptedConfig):
         super().__init__(config)
         self.config = config
         self._connected = False
@@ -54,23 +54,20 @@ class LVTGSimExpert(Teleoperator):
         self._connected = True
 
     def get_action(self) -> dict[str, float]:
-        from lerobot_lvtg.sim.experts import BLIND, make_blind, make_expert
+        from lerobot_lvtg.sim.experts import BLIND
+        from lerobot_lvtg.sim.rollout import make_controller
 
         if not self._connected:
             raise RuntimeError(f"{self} is not connected")
         robot = connected_sim(self.config.id)
         # The robot starts the next episode as soon as one ends, so `robot.episode` is the one to plan for.
         if robot.episode != self._episode:
-            task = robot.env.sim_task
-            rng = np.random.default_rng([self.config.seed, robot.episode])
-            if self.config.controller == "expert":
-                self._controller = make_expert(task, rng)
-            else:
-                grid = BLIND[task.name][2]
-                value = (
-                    self.config.blind_value if self.config.blind_value is not None else grid[len(grid) // 2]
-                )
-                self._controller = make_blind(task, value, rng)
+            value = self.config.blind_value
+            if self.config.controller == "blind" and value is None:
+                grid = BLIND[robot.env.sim_task.name].grid
+                value = grid[len(grid) // 2]
+            # Seeded by the episode's env seed, exactly as `lvtg-sim-generate` and `lvtg-sim-eval` build it.
+            self._controller = make_controller(robot.env, self.config.controller, robot.episode_seed, value)
             self._controller.reset()
             self._episode = robot.episode
         action = self._controller.act()
