@@ -61,7 +61,7 @@ def main() -> None:
     ap.add_argument("--seeds", nargs="*", type=int)
     ap.add_argument("--variants", nargs="*", choices=(*VARIANTS, *EXTRA_VARIANTS))
     for key in ("demos", "heldout_demos", "pretrain_steps", "train_steps", "eval_episodes", "curve_points",
-                "curve_episodes", "n_action_steps"):  # fmt: skip
+                "curve_episodes", "n_action_steps", "jobs"):  # fmt: skip
         ap.add_argument(f"--{key}", type=int, help="override the preset's value")
     ap.add_argument("--temporal_ensemble_coeff", type=float, help="ACT's ensembling coefficient; -1 = off")
     ap.add_argument("--relative_action_joints", nargs="*", help="state-relative action dims (none: absolute)")
@@ -95,7 +95,7 @@ def main() -> None:
         overridden = True
     name = args.name or ("custom" if overridden else args.preset)
     p["reuse"] = args.reuse
-    for key in ("batch_size", "device"):
+    for key in ("batch_size", "device", "jobs"):  # how the run is executed, not what it measures
         if getattr(args, key) is not None:
             p[key] = getattr(args, key)
     budget = ProtocolBudget(**p)

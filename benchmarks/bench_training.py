@@ -10,13 +10,20 @@ modes), it measures, medians over interleaved rounds:
 * the floor: the step's FLOPs (torch's FLOP counter, forward + backward) over a measured matmul rate;
 
 and prints the whole step before (stock `lerobot-train`'s data path) and now (`lvtg-train`), with ratios.
+The optimiser step is timed twice: LeRobot's `AdamWConfig` (PyTorch's per-tensor loop on CPU) and the fused
+kernel `act_lvtg`'s training preset uses (`FusedAdamWConfig`).
 
-    python benchmarks/bench_training.py            # ~3 minutes on 2 cores; writes results/training.json
+Then the throughput of whole training steps in separate processes (`raw` mode, in-memory data): one process
+with all the threads against one single-threaded process per core running at the same time, which is how
+`benchmarks/bench_sim_protocol.py --jobs=2` trains two variants at once.
+
+    python benchmarks/bench_training.py            # ~4 minutes on 2 cores; writes results/training.json
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import statistics
 import subprocess
@@ -54,6 +61,65 @@ def _matmul_gflops(torch) -> float:
     return 2 * 1024**3 / min(times) / 1e9
 
 
+def _train_steps(root: Path, threads: int, steps: int, batch_size: int) -> float:
+    """Seconds per whole `raw` training step (in-memory batch, preprocessor, fused AdamW) in this process."""
+    import torch
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+
+    import lerobot_lvtg  # noqa: F401
+    from lerobot_lvtg.datasets.in_memory import InMemoryLeRobotDataset
+    from lerobot_lvtg.policies.act_lvtg.configuration_act_lvtg import ACTLVTGConfig
+
+    torch.set_num_threads(threads)
+    delta = {"action": [i / 25 for i in range(POLICY["chunk_size"])]}
+    dataset = InMemoryLeRobotDataset(
+        LeRobotDataset("local/bench_training", root=root, delta_timestamps=delta)
+    )
+    cfg = ACTLVTGConfig(tactile_mode="raw", **POLICY)
+    policy = make_policy(cfg, ds_meta=dataset.meta)
+    pre, _ = make_pre_post_processors(cfg, dataset_stats=dataset.meta.stats)
+    optimizer = cfg.get_optimizer_preset().build(policy.get_optim_params())
+    policy.train()
+    g = torch.Generator().manual_seed(0)
+    warmup = 3
+    for i in range(warmup + steps):
+        if i == warmup:
+            t0 = time.perf_counter()
+        rows = torch.randint(len(dataset), (batch_size,), generator=g).tolist()
+        loss, _ = policy.forward(pre(torch.utils.data.default_collate([dataset[r] for r in rows])))
+        loss.backward()
+        optimizer.step()
+        optimizer.zero_grad()
+    return (time.perf_counter() - t0) / steps
+
+
+def _throughput(args, root: Path) -> dict:
+    """Training steps per second of one process with `args.threads` threads, and of `args.threads`
+    single-threaded processes started together (each on the same work)."""
+
+    def launch(threads: int) -> subprocess.Popen:
+        env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
+        cmd = [sys.executable, __file__, f"--worker_steps={args.throughput_steps}", f"--threads={threads}",
+               f"--batch_size={args.batch_size}", f"--work_dir={args.work_dir}"]  # fmt: skip
+        return subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env)
+
+    def step_seconds(procs: list[subprocess.Popen]) -> list[float]:
+        outs = [p.communicate()[0] for p in procs]
+        if any(p.returncode for p in procs):
+            raise RuntimeError("a throughput worker failed")
+        return [json.loads(o.strip().splitlines()[-1])["step_s"] for o in outs]
+
+    one = step_seconds([launch(args.threads)])
+    many = step_seconds([launch(1) for _ in range(args.threads)])
+    single = 1.0 / one[0]
+    parallel = sum(1.0 / s for s in many)
+    return {
+        "processes_x_threads": {f"1x{args.threads}": [1 / s for s in one], f"{args.threads}x1": [1 / s for s in many]},
+        "steps_per_s_one_process": single, "steps_per_s_parallel": parallel, "parallel_vs_one": parallel / single,
+    }  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--episodes", type=int, default=10)
@@ -61,10 +127,17 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=15)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--work_dir", type=Path, default=Path(tempfile.gettempdir()) / "lvtg_bench_training")
+    ap.add_argument("--throughput_steps", type=int, default=30, help="timed steps per throughput process")
+    ap.add_argument("--worker_steps", type=int, help=argparse.SUPPRESS)  # one throughput process
     args = ap.parse_args()
+    if args.worker_steps:
+        root = args.work_dir / "fragile_grasp"
+        print(json.dumps({"step_s": _train_steps(root, args.threads, args.worker_steps, args.batch_size)}))
+        return
 
     import torch
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.optim.optimizers import AdamWConfig
     from lerobot.policies.factory import make_policy, make_pre_post_processors
     from torch.utils.flop_counter import FlopCounterMode
 
@@ -100,15 +173,19 @@ def main() -> None:
         cfg = ACTLVTGConfig(tactile_mode=mode, **POLICY)
         policy = make_policy(cfg, ds_meta=meta)
         pre, _ = make_pre_post_processors(cfg, dataset_stats=meta.stats)
-        optimizer = torch.optim.AdamW(policy.parameters(), lr=1e-5)
+        # LeRobot's AdamW (a loop over the tensors on CPU) and the fused kernel of act_lvtg's preset.
+        optimizers = {
+            "optimizer (AdamWConfig)": AdamWConfig(lr=1e-5).build(policy.get_optim_params()),
+            "optimizer (fused)": cfg.get_optimizer_preset().build(policy.get_optim_params()),
+        }
         policy.train()
         sample = pre(batch_from(sources["InMemoryLeRobotDataset"]))
         with FlopCounterMode(display=False) as counter:
             loss, _ = policy.forward(sample)
             loss.backward()
         flops = counter.get_total_flops()
-        optimizer.zero_grad()
-        timings = {name: [] for name in (*sources, "forward", "backward", "optimizer")}
+        policy.zero_grad()
+        timings = {name: [] for name in (*sources, "forward", "backward", *optimizers)}
         for _ in range(args.rounds):
             for name, dataset in sources.items():
                 t0 = time.perf_counter()
@@ -118,22 +195,26 @@ def main() -> None:
             loss, _ = policy.forward(batch)
             t1 = time.perf_counter()
             loss.backward()
-            t2 = time.perf_counter()
-            optimizer.step()
-            optimizer.zero_grad()
-            t3 = time.perf_counter()
             timings["forward"].append(t1 - t0)
-            timings["backward"].append(t2 - t1)
-            timings["optimizer"].append(t3 - t2)
+            timings["backward"].append(time.perf_counter() - t1)
+            for name, optimizer in optimizers.items():  # both step from the same gradients
+                t0 = time.perf_counter()
+                optimizer.step()
+                timings[name].append(time.perf_counter() - t0)
+            policy.zero_grad()
         med = {k: statistics.median(v) for k, v in timings.items()}
-        compute = med["forward"] + med["backward"] + med["optimizer"]
+        compute = med["forward"] + med["backward"] + med["optimizer (fused)"]
         floor = flops / (gflops * 1e9)
-        before = med["LeRobotDataset (pyav)"] + compute
+        # Before: stock lerobot-train (pyav video decoding, LeRobot's AdamW); now: lvtg-train, fused AdamW.
+        before = (
+            med["LeRobotDataset (pyav)"] + compute - med["optimizer (fused)"] + med["optimizer (AdamWConfig)"]
+        )
         now = med["InMemoryLeRobotDataset"] + compute
         results["modes"][mode] = {
             "median_s": med, "compute_s": compute, "flops": flops, "flop_floor_s": floor,
             "step_before_s": before, "step_now_s": now, "speedup": before / now, "now_vs_floor": now / floor,
-            "step_before_torchcodec_s": med["LeRobotDataset (torchcodec)"] + compute,
+            "optimizer_speedup": med["optimizer (AdamWConfig)"] / med["optimizer (fused)"],
+            "step_before_torchcodec_s": before - med["LeRobotDataset (pyav)"] + med["LeRobotDataset (torchcodec)"],
         }  # fmt: skip
     print(
         f"matmul {gflops:.1f} GFLOP/s ({args.threads} threads); decoding the dataset once: {decode_once_s:.1f} s"
@@ -148,6 +229,11 @@ def main() -> None:
         print(f"{mode:<6}{'step before (pyav data)':<32}{r['step_before_s']:>10.4f}")
         print(f"{mode:<6}{'step now (in memory)':<32}{r['step_now_s']:>10.4f}  x{r['speedup']:.2f} faster, "
               f"{r['now_vs_floor']:.2f}x the floor")  # fmt: skip
+    del sources, policy, optimizers
+    results["throughput"] = tp = _throughput(args, root)
+    print(f"raw training throughput: one process x {args.threads} threads {tp['steps_per_s_one_process']:.2f} "
+          f"steps/s; {args.threads} processes x 1 thread {tp['steps_per_s_parallel']:.2f} steps/s together "
+          f"(x{tp['parallel_vs_one']:.2f})")  # fmt: skip
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     write_json_atomic(RESULTS, results)
     print(f"wrote {RESULTS}")

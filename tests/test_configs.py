@@ -1,25 +1,23 @@
-"""The configs shipped in the package (`lerobot_lvtg/configs/`) are the top-level `configs/`, byte for byte,
-and `lvtg-configs` writes them out."""
+"""The configs shipped in the package (`lerobot_lvtg/configs/`) are what the checkout's top-level `configs/`
+shows, and `lvtg-configs` writes them out."""
 
 from pathlib import Path
 
 import pytest
 
-from lerobot_lvtg.configs import CONFIG_GROUPS, packaged_configs
+from lerobot_lvtg.configs import CONFIG_DIR, CONFIG_GROUPS, packaged_configs
 from lerobot_lvtg.scripts.lvtg_configs import write_configs
 from lerobot_lvtg.utils.errors import OutputExistsError
 
 TOP_LEVEL = Path(__file__).resolve().parents[1] / "configs"
 
 
-def test_shipped_configs_are_the_top_level_ones():
-    top_level = {f"{g}/{p.name}": p for g in CONFIG_GROUPS for p in sorted((TOP_LEVEL / g).iterdir())}
-    shipped = packaged_configs()
-    assert set(shipped) == set(top_level), "copy configs/ into lerobot_lvtg/configs/ (or remove the extra)"
-    for rel, path in shipped.items():
-        assert path.read_bytes() == top_level[rel].read_bytes(), (
-            f"lerobot_lvtg/configs/{rel} differs from configs/{rel}"
-        )
+def test_top_level_configs_are_the_shipped_ones():
+    # One copy: the checkout's configs/<group> folders are links to the package's, so they cannot drift.
+    for group in CONFIG_GROUPS:
+        assert (TOP_LEVEL / group).resolve() == (CONFIG_DIR / group).resolve()
+    top_level = {f"{g}/{p.name}" for g in CONFIG_GROUPS for p in sorted((TOP_LEVEL / g).iterdir())}
+    assert top_level == set(packaged_configs()) and len(top_level) == 9
 
 
 def test_write_configs_copies_and_refuses_to_clobber(tmp_path):

@@ -77,6 +77,7 @@ def test_wheel_registers_everything_and_ships_its_data(wheel_env):
         from lerobot.cameras.configs import CameraConfig
         from lerobot.configs.policies import PreTrainedConfig
         from lerobot.envs.configs import EnvConfig
+        from lerobot.optim.optimizers import OptimizerConfig
         from lerobot.processor.pipeline import ProcessorStepRegistry
         from lerobot.robots.config import RobotConfig
         from lerobot.teleoperators.config import TeleoperatorConfig
@@ -96,6 +97,7 @@ def test_wheel_registers_everything_and_ships_its_data(wheel_env):
             "teleop": sorted(TeleoperatorConfig.get_known_choices()),
             "env": sorted(EnvConfig.get_known_choices()),
             "processor": sorted(ProcessorStepRegistry.list()),
+            "optimizer": sorted(OptimizerConfig.get_known_choices()),
             "calibrations": cals,
             "configs": {rel: str(p) for rel, p in packaged_configs().items()},
         }))

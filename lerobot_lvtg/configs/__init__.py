@@ -1,9 +1,9 @@
 """The ready `lerobot-train` and `lerobot-record` configs, shipped with the package.
 
 `policy/*.json` (the paper's `act_lvtg` variants and their CPU profiles) and `robot/*.yaml` (robots with
-LVTG fingers) are byte-identical copies of the checkout's top-level `configs/` (a test keeps them so), so
-that an installed wheel carries them: `lvtg-configs --output_dir=configs` writes them out, after which
-the `--config_path=configs/...` examples of the README work without a clone.
+LVTG fingers) live here, so that an installed wheel carries them; the checkout's top-level `configs/policy`
+and `configs/robot` are links to these folders. `lvtg-configs --output_dir=configs` writes them out, after
+which the `--config_path=configs/...` examples of the README work without a clone.
 """
 
 from pathlib import Path

@@ -45,6 +45,7 @@ from pathlib import Path
 from lerobot.configs import parser
 from lerobot.utils.utils import init_logging
 
+from lerobot_lvtg.configs import CONFIG_DIR
 from lerobot_lvtg.policies.act_lvtg.evaluation import evaluate_policy_offline
 from lerobot_lvtg.utils.errors import OutputExistsError, command
 from lerobot_lvtg.utils.io import StagedDir, write_json_atomic, write_text_atomic
@@ -85,8 +86,8 @@ class DemoConfig:
         policy_steps: `lerobot-train` steps of each policy variant (synthetic).
         policy_batch_size: `lerobot-train` batch size (both data sources).
         variants: Which of "vision", "raw", "pretrained" to train.
-        config_dir: Folder of the `act_lvtg_<variant>_cpu.json` training configs; default: the checkout's
-            `configs/policy/`.
+        config_dir: Folder of the `act_lvtg_<variant>_cpu.json` training configs; default: the ones shipped
+            in the package (`lerobot_lvtg/configs/policy/`, which the checkout's `configs/policy/` links to).
         seed: Seed of the dataset and of every training run.
     """
 
@@ -143,10 +144,10 @@ def _run(cmd: list[str], log_file: Path, env: dict[str, str]) -> str:
 
 
 def _config_dir(cfg: DemoConfig) -> Path:
-    folder = cfg.config_dir or Path(__file__).resolve().parents[2] / "configs" / "policy"
+    folder = cfg.config_dir or CONFIG_DIR / "policy"
     if not (folder / "act_lvtg_vision_cpu.json").is_file():
         raise FileNotFoundError(
-            f"No act_lvtg_*_cpu.json training configs in {folder}; pass --config_dir=<checkout>/configs/policy."
+            f"No act_lvtg_*_cpu.json training configs in {folder}; pass --config_dir=<a folder of them>."
         )
     return folder
 

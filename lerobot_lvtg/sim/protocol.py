@@ -29,6 +29,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -109,6 +110,9 @@ class ProtocolBudget:
             `curve_episodes` (the same seeds): "ensemble:<coeff>" (ACT's temporal ensembling) or
             "steps:<n>" (n actions per chunk, open loop).
         execution_variants: The variants whose final policy gets the `execution_modes` sweep.
+        jobs: Variants trained and evaluated at the same time, each in its own processes with
+            `cpu_count // jobs` torch threads. On 2 CPU cores two single-threaded trainings make more steps
+            per second together than one two-threaded one (measured in `benchmarks/bench_training.py`).
     """
 
     demos: int = 20
@@ -134,6 +138,7 @@ class ProtocolBudget:
     curve_episodes: int = 20
     execution_modes: list[str] = field(default_factory=list)
     execution_variants: list[str] = field(default_factory=lambda: ["raw"])
+    jobs: int = 1
 
     def __post_init__(self):
         for mode in self.execution_modes:
@@ -161,6 +166,7 @@ class ProtocolBudget:
             "pretrain_batch_size",
             "n_action_steps",
             "curve_episodes",
+            "jobs",
         )
         for name in names:
             if getattr(self, name) < 1:
@@ -198,18 +204,21 @@ def execution_args(mode: str) -> list[str]:
     raise ValueError(f"execution mode must be 'ensemble:<coeff>' or 'steps:<n>' (n >= 1); got {mode!r}.")
 
 
-def run_command(cmd: list[str], log: Path, reuse: Path | None = None) -> float:
+def run_command(cmd: list[str], log: Path, reuse: Path | None = None, threads: int | None = None) -> float:
     """Run one pipeline command, appending its output to `log`; returns its wall time (s).
 
-    With `reuse`, an existing output path: the command is not run (logged), and 0.0 is returned.
+    With `reuse`, an existing output path: the command is not run (logged), and 0.0 is returned. `threads`
+    caps the command's torch/OpenMP threads (None: the library defaults, one per core).
     """
     if reuse is not None and reuse.exists():
         with open(log, "a") as f:
             f.write(f"$ (reusing {reuse}) " + " ".join(cmd) + "\n")
         return 0.0
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled"}
+    if threads is not None:
+        env.update(OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
     t0 = time.perf_counter()
-    with open(log, "a") as f:
+    with open(log, "a") as f:  # O_APPEND: commands running at the same time share the log safely
         f.write("$ " + " ".join(cmd) + "\n")
         f.flush()
         out = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=env)
@@ -293,21 +302,24 @@ def run_task_seed(
             "--wandb.enable=false", "--progress_bar=false", f"--seed={seed}",
         ], log, reuse=reused(enc_dir / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK / PRETRAINED_MODEL_DIR))  # fmt: skip
         encoder = enc_dir / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK / PRETRAINED_MODEL_DIR
-    rows, offline, curves, execution = {}, {}, {}, {}
     every = budget.train_steps // budget.curve_points
-    for variant in budget.variants:
+    threads = max(1, (os.cpu_count() or 1) // budget.jobs) if budget.jobs > 1 else None
+
+    def run_variant(variant: str) -> tuple[list, dict, dict]:
+        """Train one variant, then score its checkpoints: (curve, execution sweep, timings)."""
         out = root / f"policy_{variant}"
         extra = [f"--policy.tactile_encoder_path={encoder}"] if variant.startswith("pretrained") else []
+        stage_times, curve, sweep = {}, [], {}
         say(f"[{task} seed {seed}] {budget.trainer} act_lvtg {variant}: {budget.train_steps} steps")
-        timings[f"train_{variant}"] = run_command(_py(TRAINERS[budget.trainer]) + [
+        stage_times[f"train_{variant}"] = run_command(_py(TRAINERS[budget.trainer]) + [
             "--policy.type=act_lvtg", *VARIANT_ARGS[variant], f"--policy.device={budget.device}",
             *budget.policy_args(), *extra,
             f"--dataset.repo_id={repo}", f"--dataset.root={ds}", train_episodes, "--num_workers=0",
             f"--batch_size={budget.batch_size}", f"--steps={budget.train_steps}",
             f"--save_freq={every}", f"--log_freq={max(1, budget.train_steps // 10)}",
             "--wandb.enable=false", f"--seed={seed}", f"--output_dir={out}",
-        ], log, reuse=reused(get_step_checkpoint_dir(out, budget.train_steps, budget.train_steps)))  # fmt: skip
-        curves[variant] = []
+        ], log, reuse=reused(get_step_checkpoint_dir(out, budget.train_steps, budget.train_steps)),
+            threads=threads)  # fmt: skip
         for step in range(every, budget.train_steps + 1, every):
             final = step == budget.train_steps
             checkpoint = get_step_checkpoint_dir(out, budget.train_steps, step) / PRETRAINED_MODEL_DIR
@@ -317,28 +329,36 @@ def run_task_seed(
             )
             t0 = time.perf_counter()
             offline_step = evaluate_policy_offline(checkpoint, repo, ds, heldout)
-            timings[f"offline_{variant}_{step}"] = time.perf_counter() - t0
+            stage_times[f"offline_{variant}_{step}"] = time.perf_counter() - t0
             metrics_file = root / f"eval_{variant}_{step}.json"
             say(f"[{task} seed {seed}] {variant} step {step}: lvtg-sim-eval, {episodes} episodes")
-            timings[f"eval_{variant}_{step}"] = run_command(_py("lerobot_lvtg.scripts.lvtg_sim_eval") + [
+            stage_times[f"eval_{variant}_{step}"] = run_command(_py("lerobot_lvtg.scripts.lvtg_sim_eval") + [
                 f"--policy.path={checkpoint}", f"--policy.device={budget.device}",
                 f"--env.task={task}", f"--n_episodes={episodes}", f"--output_path={metrics_file}",
-            ], log, reuse=reused(metrics_file))  # fmt: skip
-            closed_loop = _read_metrics(metrics_file)
-            curves[variant].append({"step": step, "closed_loop": closed_loop, "offline": offline_step})
-        rows[variant] = curves[variant][-1]["closed_loop"]
-        offline[variant] = curves[variant][-1]["offline"]
+            ], log, reuse=reused(metrics_file), threads=threads)  # fmt: skip
+            curve.append({"step": step, "closed_loop": _read_metrics(metrics_file), "offline": offline_step})
         if variant in budget.execution_variants:
             for mode in budget.execution_modes:
                 metrics_file = root / f"eval_{variant}_{mode.replace(':', '_')}.json"
                 say(
                     f"[{task} seed {seed}] {variant} executed {mode}: lvtg-sim-eval, {budget.curve_episodes} episodes"
                 )
-                timings[f"eval_{variant}_{mode}"] = run_command(_py("lerobot_lvtg.scripts.lvtg_sim_eval") + [
+                stage_times[f"eval_{variant}_{mode}"] = run_command(_py("lerobot_lvtg.scripts.lvtg_sim_eval") + [
                     f"--policy.path={checkpoint}", f"--policy.device={budget.device}", *execution_args(mode),
                     f"--env.task={task}", f"--n_episodes={budget.curve_episodes}", f"--output_path={metrics_file}",
-                ], log, reuse=reused(metrics_file))  # fmt: skip
-                execution.setdefault(variant, {})[mode] = _read_metrics(metrics_file)
+                ], log, reuse=reused(metrics_file), threads=threads)  # fmt: skip
+                sweep[mode] = _read_metrics(metrics_file)
+        return curve, sweep, stage_times
+
+    rows, offline, curves, execution = {}, {}, {}, {}
+
+    def record(variant: str, result: tuple[list, dict, dict]) -> None:
+        curves[variant], sweep, stage_times = result
+        rows[variant] = curves[variant][-1]["closed_loop"]
+        offline[variant] = curves[variant][-1]["offline"]
+        if sweep:
+            execution[variant] = sweep
+        timings.update(stage_times)
         # What is measured so far survives a later failure or an interrupted run.
         partial = {
             "rows": rows,
@@ -348,6 +368,23 @@ def run_task_seed(
             "timings_s": timings,
         }
         write_json_atomic(root / "partial_results.json", partial, default=float)
+
+    if budget.jobs == 1:
+        for variant in budget.variants:
+            record(variant, run_variant(variant))
+    else:
+        import torch
+
+        # The in-process offline scoring of concurrent variants shares this process's torch threads.
+        torch_threads = torch.get_num_threads()
+        torch.set_num_threads(threads)
+        try:
+            with ThreadPoolExecutor(max_workers=budget.jobs) as pool:
+                futures = {v: pool.submit(run_variant, v) for v in budget.variants}
+                for variant in budget.variants:  # recorded in the budget's order
+                    record(variant, futures[variant].result())
+        finally:
+            torch.set_num_threads(torch_threads)
     tune = budget.blind_tune_episodes or max(10, budget.eval_episodes)
     for controller in BASELINES:
         metrics_file = root / f"eval_{controller}.json"

@@ -1,6 +1,10 @@
-"""The sim protocol's pieces that need no training: budgets, execution modes, reuse, pooled intervals."""
+"""The sim protocol's pieces that need no training: budgets, execution modes, reuse, pooled intervals, and
+its scheduling of the variants (with stand-in commands)."""
 
+import json
 import sys
+import threading
+from pathlib import Path
 
 import pytest
 
@@ -47,3 +51,61 @@ def test_pooled_completion_sums_episodes_before_the_interval():
     )
     assert (pooled["successes"], pooled["episodes"]) == (40, 50)
     assert pooled["ci95"] == pytest.approx([0.6696, 0.8876], abs=1e-4)
+
+
+def _fake_pipeline(monkeypatch, calls: list, both_training: threading.Barrier | None):
+    """Stand-ins for the protocol's commands: each writes the output the next stage reads, and is recorded
+    with its thread cap; with `both_training`, two trainings must run at the same time to get past it."""
+    import lerobot_lvtg.policies.act_lvtg.evaluation as evaluation
+    import lerobot_lvtg.sim.protocol as protocol
+
+    def fake_run_command(cmd, log, reuse=None, threads=None):
+        args = dict(a.removeprefix("--").split("=", 1) for a in cmd if a.startswith("--") and "=" in a)
+        calls.append((cmd[2], threads))
+        if cmd[2].endswith(("lvtg_train", "lerobot_train")):
+            if both_training is not None:
+                both_training.wait(timeout=30)  # BrokenBarrierError if the other variant is not training
+            out = Path(args["output_dir"]) / "checkpoints"
+            for step in range(int(args["save_freq"]), int(args["steps"]) + 1, int(args["save_freq"])):
+                (out / f"{step:06d}" / "pretrained_model").mkdir(parents=True)
+        elif cmd[2].endswith("lvtg_sim_eval"):
+            policy = args.get("policy.path", args.get("controller", ""))
+            rate = 0.1 * (len(policy) % 7)  # differs between checkpoints, the same in every run
+            metrics = {"episodes": int(args["n_episodes"]), "completion_rate": rate}
+            metrics.update(dict.fromkeys(("duration_s", "slip_count", "damage_count", "efficiency"), 0.0))
+            Path(args["output_path"]).write_text(json.dumps(metrics))
+        return 0.0
+
+    monkeypatch.setattr(protocol, "run_command", fake_run_command)
+    monkeypatch.setattr(
+        evaluation, "evaluate_policy_offline", lambda ckpt, *a: {"checkpoint": Path(ckpt).name}
+    )
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_variants_run_concurrently_with_jobs_and_give_the_same_results(tmp_path, monkeypatch, jobs):
+    from lerobot_lvtg.sim.protocol import run_task_seed
+
+    budget = ProtocolBudget(
+        demos=2, heldout_demos=1, train_steps=4, curve_points=2, eval_episodes=2, curve_episodes=1,
+        tasks=["fragile_grasp"], variants=["none", "raw"], execution_modes=["steps:1"], jobs=jobs,
+    )  # fmt: skip
+    reference_calls: list = []
+    _fake_pipeline(monkeypatch, reference_calls, None)
+    reference = run_task_seed("fragile_grasp", 0, ProtocolBudget(**{**budget.__dict__, "jobs": 1}),
+                              tmp_path / "sequential", tmp_path / "log1")  # fmt: skip
+    calls: list = []
+    monkeypatch.setattr("os.cpu_count", lambda: 2)
+    _fake_pipeline(monkeypatch, calls, threading.Barrier(2) if jobs == 2 else None)
+    result = run_task_seed("fragile_grasp", 0, budget, tmp_path / "run", tmp_path / "log2")
+    # Same measurements and order as the sequential run; paths aside, the same commands.
+    assert list(result["rows"]) == ["none", "raw", "expert", "blind"]
+    assert result["rows"] == reference["rows"] and result["execution"].keys() == {"raw"}
+    assert [len(result["curves"][v]) for v in ("none", "raw")] == [2, 2]
+    assert sorted(m for m, _ in calls) == sorted(m for m, _ in reference_calls)
+    # With jobs=2 on 2 cores, every command of a variant is capped to one thread; the demo generation and
+    # the baselines (before and after the variants) are not.
+    assert calls[0] == ("lerobot_lvtg.scripts.lvtg_sim_generate", None)
+    assert len(calls) == 1 + 2 * (1 + 2) + 1 + 2  # generate, (train + 2 checkpoints) x 2, sweep, baselines
+    assert {t for _, t in calls[1:-2]} == ({1} if jobs == 2 else {None})
+    assert [t for _, t in calls[-2:]] == [None, None]
