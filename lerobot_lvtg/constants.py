@@ -13,3 +13,8 @@ TACTILE_IMAGE_PREFIX = f"{OBS_IMAGES}.{TACTILE_CAMERA_PREFIX}"
 def is_tactile_key(key: str, prefix: str = TACTILE_IMAGE_PREFIX) -> bool:
     """Whether a dataset/policy feature key is a tactile image stream (`observation.images.tactile*`)."""
     return key.startswith(prefix)
+
+
+# File types read as recorded frames (calibration images, a camera's folder source) and as videos.
+IMAGE_FILE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+VIDEO_FILE_SUFFIXES = (".mp4", ".avi", ".mkv", ".mov", ".webm", ".m4v")

@@ -25,8 +25,8 @@ from lerobot.configs import parser
 from lerobot.utils.constants import HF_LEROBOT_HOME
 from lerobot.utils.utils import init_logging
 
+from lerobot_lvtg.datasets.convert import convert_dataset
 from lerobot_lvtg.tactile.calibration import TactileCalibration
-from lerobot_lvtg.tactile.convert import convert_dataset
 from lerobot_lvtg.utils.errors import OutputExistsError, call_command
 from lerobot_lvtg.utils.paths import require_dataset_root, require_writable_dir
 

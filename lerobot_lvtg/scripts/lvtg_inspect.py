@@ -20,7 +20,7 @@ from pathlib import Path
 from lerobot.configs import parser
 from lerobot.utils.utils import init_logging
 
-from lerobot_lvtg.data_import.inspect import (
+from lerobot_lvtg.datasets.inspection import (
     DEFAULT_CONTACT_THRESHOLD,
     contact_sheet,
     inspect_dataset,

@@ -46,7 +46,7 @@ from lerobot.scripts.lerobot_record import RecordConfig
 from lerobot.utils.import_utils import register_third_party_plugins
 
 import lerobot_lvtg  # noqa: F401  (registers the `lvtg` camera and the robots)
-from lerobot_lvtg.cameras.lvtg.recording import record_with_lvtg
+from lerobot_lvtg.datasets.recording import record_with_lvtg
 from lerobot_lvtg.utils.errors import command
 
 

@@ -203,7 +203,7 @@ def stored_representations(root: str | Path) -> dict[str, str]:
     The calibration index's `representation` (`lvtg-convert-dataset`, `lvtg-attach-calibration`, the sim
     generator), else the camera `output` that `lvtg-record` wrote into `meta/lvtg_recording.json`.
     """
-    from lerobot_lvtg.cameras.lvtg.recording import RECORDING_FILE
+    from lerobot_lvtg.datasets.recording import RECORDING_FILE
     from lerobot_lvtg.datasets.tactile_calibration import load_dataset_representations
 
     found: dict[str, str] = {}

@@ -9,10 +9,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from lerobot_lvtg.constants import IMAGE_FILE_SUFFIXES, VIDEO_FILE_SUFFIXES
 from lerobot_lvtg.tactile.calibration import CalibrationError
-
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
-VIDEO_SUFFIXES = (".mp4", ".avi", ".mkv", ".mov", ".webm")
 
 
 def read_image_rgb(path: str | Path) -> np.ndarray:
@@ -26,9 +24,9 @@ def read_image_rgb(path: str | Path) -> np.ndarray:
 def _image_paths(source: str) -> list[Path]:
     path = Path(source)
     if path.is_dir():
-        paths = [p for p in sorted(path.iterdir()) if p.suffix.lower() in IMAGE_SUFFIXES]
+        paths = [p for p in sorted(path.iterdir()) if p.suffix.lower() in IMAGE_FILE_SUFFIXES]
     elif any(ch in source for ch in "*?["):
-        paths = [Path(p) for p in sorted(glob.glob(source)) if Path(p).suffix.lower() in IMAGE_SUFFIXES]
+        paths = [Path(p) for p in sorted(glob.glob(source)) if Path(p).suffix.lower() in IMAGE_FILE_SUFFIXES]
     elif path.is_file():
         paths = [path]
     else:
@@ -36,14 +34,14 @@ def _image_paths(source: str) -> list[Path]:
             f"{source} is neither an image, a video, a folder nor a glob pattern that matches"
         )
     if not paths:
-        raise CalibrationError(f"no images ({', '.join(IMAGE_SUFFIXES)}) found in {source}")
+        raise CalibrationError(f"no images ({', '.join(IMAGE_FILE_SUFFIXES)}) found in {source}")
     return paths
 
 
 def iter_frames(source: str | Path, limit: int | None = None) -> Iterator[tuple[str, np.ndarray]]:
     """Yield (name, RGB uint8 frame) from a folder, glob, image file or video file (first `limit`)."""
     source = str(source)
-    if Path(source).is_file() and Path(source).suffix.lower() in VIDEO_SUFFIXES:
+    if Path(source).is_file() and Path(source).suffix.lower() in VIDEO_FILE_SUFFIXES:
         capture = cv2.VideoCapture(source)
         if not capture.isOpened():
             raise CalibrationError(f"cannot open video {source}")

@@ -10,13 +10,13 @@ import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_lvtg.data_import.hdf5 import HDF5ImportConfig, import_hdf5
-from lerobot_lvtg.data_import.inspect import (
+from lerobot_lvtg.data_import.writer import ImportDatasetConfig
+from lerobot_lvtg.datasets.inspection import (
     SHEET_LABEL_HEIGHT,
     _storage,
     contact_sheet,
     inspect_dataset,
 )
-from lerobot_lvtg.data_import.writer import ImportDatasetConfig
 from lerobot_lvtg.datasets.synthetic import FRONT_KEY, TACTILE_LEFT_KEY, TACTILE_RIGHT_KEY, generate_episode
 from lerobot_lvtg.datasets.tactile_calibration import (
     dataset_calibration_dir,

@@ -113,9 +113,9 @@ def test_pretrained_mode_requires_the_encoders_calibration(tmp_path):
 
 
 def test_stored_representation_decides_the_enhancement(synthetic_dataset, tmp_path):
+    from lerobot_lvtg.datasets.convert import convert_dataset
     from lerobot_lvtg.datasets.tactile_calibration import save_dataset_calibrations
     from lerobot_lvtg.policies.act_lvtg.processor_act_lvtg import make_tactile_enhance_step
-    from lerobot_lvtg.tactile.convert import convert_dataset
 
     # Frames that lvtg-convert-dataset already enhanced are never enhanced a second time.
     enhanced_root = convert_dataset(synthetic_dataset.root, tmp_path / "enhanced", show_progress=False)

@@ -20,7 +20,7 @@ from lvtg_doubles import JOINTS, LVTGTestArm
 from lvtg_test_sources import ROI_SIZE, make_calibration, raw_frames, write_ffv1_video, write_png_folder
 
 from lerobot_lvtg.cameras.lvtg import LVTGCameraConfig
-from lerobot_lvtg.cameras.lvtg.recording import lerobot_record_dataset_class, tactile_features_as_images
+from lerobot_lvtg.datasets.recording import lerobot_record_dataset_class, tactile_features_as_images
 from lerobot_lvtg.datasets.tactile_calibration import load_dataset_calibrations
 from lerobot_lvtg.scripts.lvtg_record import lvtg_record
 from lerobot_lvtg.tactile.calibration import TactileCalibration
@@ -190,7 +190,7 @@ def test_tactile_features_need_the_camera(tmp_path):
 def test_resume_of_a_folder_that_is_no_dataset_is_refused_with_a_clear_error(tmp_path):
     from lerobot.scripts import lerobot_record
 
-    from lerobot_lvtg.cameras.lvtg.recording import lvtg_recording_dataset_class
+    from lerobot_lvtg.datasets.recording import lvtg_recording_dataset_class
 
     cal_path = make_calibration().save(tmp_path / "c.json")
     finger = LVTGCameraConfig(index_or_path=tmp_path, fps=30, width=96, height=72, calibration_path=cal_path)

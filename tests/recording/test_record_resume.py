@@ -21,8 +21,8 @@ from lvtg_doubles import LVTGTestArm
 from lvtg_test_sources import make_calibration, raw_frames, write_ffv1_video, write_png_folder
 
 from lerobot_lvtg.cameras.lvtg import LVTGCameraConfig
-from lerobot_lvtg.cameras.lvtg.recording import check_resume_compatible
 from lerobot_lvtg.datasets.interrupted import recover_interrupted_recording
+from lerobot_lvtg.datasets.recording import check_resume_compatible
 from lerobot_lvtg.datasets.tactile_calibration import (
     load_dataset_calibrations,
     load_dataset_calibrations_by_camera,
@@ -223,7 +223,7 @@ def test_resume_checks_output_storage_and_the_dataset(tmp_path, monkeypatch):
         name: LVTGCameraConfig(**{k: v for k, v in cfg.items() if k != "type"})
         for name, cfg in setup["cameras"].items()
     }
-    from lerobot_lvtg.cameras.lvtg.recording import load_calibrations
+    from lerobot_lvtg.datasets.recording import load_calibrations
 
     calibrations = load_calibrations(cameras)
     assert check_resume_compatible(root, cameras, calibrations) == {}

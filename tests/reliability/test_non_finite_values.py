@@ -78,7 +78,7 @@ def test_rosbag_joint_state_with_nan_is_refused(tmp_path, run_cli):
 
 
 def test_recording_writer_refuses_a_nan_action(tmp_path):
-    from lerobot_lvtg.cameras.lvtg.recording import lvtg_recording_dataset_class
+    from lerobot_lvtg.datasets.recording import lvtg_recording_dataset_class
 
     features = {
         "observation.state": {"dtype": "float32", "shape": (2,), "names": ["a", "b"]},

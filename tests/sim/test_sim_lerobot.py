@@ -291,7 +291,7 @@ def test_lvtg_record_stores_the_sim_fingers_losslessly_with_their_calibrations(t
     import draccus
     from lerobot.scripts.lerobot_record import RecordConfig
 
-    from lerobot_lvtg.cameras.lvtg.recording import RECORDING_FILE, record_with_lvtg
+    from lerobot_lvtg.datasets.recording import RECORDING_FILE, record_with_lvtg
 
     cfg = draccus.parse(
         RecordConfig,

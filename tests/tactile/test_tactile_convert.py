@@ -8,6 +8,7 @@ import pyarrow.parquet as pq
 import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+from lerobot_lvtg.datasets.convert import convert_dataset
 from lerobot_lvtg.datasets.synthetic import (
     FRONT_KEY,
     TACTILE_LEFT_KEY,
@@ -20,7 +21,6 @@ from lerobot_lvtg.datasets.synthetic import (
 from lerobot_lvtg.datasets.tactile_calibration import load_dataset_calibrations, load_dataset_representations
 from lerobot_lvtg.scripts import lvtg_convert_dataset
 from lerobot_lvtg.tactile.calibration import CalibrationError
-from lerobot_lvtg.tactile.convert import convert_dataset
 from lerobot_lvtg.tactile.enhance import TactileEnhancer
 from lerobot_lvtg.tactile.processor_tactile import TactileEnhanceStep
 

@@ -33,8 +33,9 @@ from lerobot.utils.decorators import check_if_already_connected, check_if_not_co
 from lerobot.utils.errors import DeviceNotConnectedError
 from numpy.typing import NDArray
 
-from lerobot_lvtg.cameras.lvtg.configuration_lvtg import FRAME_FILE_SUFFIXES, LVTGCameraConfig, TactileOutput
+from lerobot_lvtg.cameras.lvtg.configuration_lvtg import LVTGCameraConfig, TactileOutput
 from lerobot_lvtg.cameras.lvtg.push_source import PushCapture
+from lerobot_lvtg.constants import IMAGE_FILE_SUFFIXES
 from lerobot_lvtg.tactile.calibration import CalibrationError, TactileCalibration
 from lerobot_lvtg.tactile.enhance import TactileEnhancer
 from lerobot_lvtg.tactile.rectify import TactileRectifier
@@ -57,7 +58,7 @@ class FrameFolderCapture:
 
     def __init__(self, folder: str | Path):
         self.folder = Path(folder)
-        self.files = sorted(p for p in self.folder.iterdir() if p.suffix.lower() in FRAME_FILE_SUFFIXES)
+        self.files = sorted(p for p in self.folder.iterdir() if p.suffix.lower() in IMAGE_FILE_SUFFIXES)
         self._position = 0
         self._cache: dict[int, NDArray[Any]] = {}
         self._width = self._height = 0

@@ -9,18 +9,15 @@ from typing import Any
 from lerobot.cameras.configs import CameraConfig, ColorMode
 from lerobot.cameras.opencv.configuration_opencv import OpenCVCameraConfig
 
+from lerobot_lvtg.constants import VIDEO_FILE_SUFFIXES
+
 __all__ = [
-    "FRAME_FILE_SUFFIXES",
     "LVTGCameraConfig",
     "PUSH_SCHEME",
     "TactileOutput",
-    "VIDEO_FILE_SUFFIXES",
     "parse_push_path",
 ]
 
-# Sources that are not a device: a recorded video file, or a folder of frames played in name order.
-VIDEO_FILE_SUFFIXES = (".mp4", ".avi", ".mkv", ".mov", ".webm", ".m4v")
-FRAME_FILE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 # Frames pushed in-process (`push_source.py`): `index_or_path` "push://<name>". Names are "/"-separated
 # segments of letters, digits, "_", "-", "."; no empty segment, because draccus parses `index_or_path` as a
 # `Path`, which collapses "//" (push://a arrives as Path("push:/a"), still recognised).
