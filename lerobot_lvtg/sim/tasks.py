@@ -155,7 +155,81 @@ class SimTask(abc.ABC):
             events.reason = "damage"
 
 
-class FragileGraspTask(SimTask):
+class GraspLiftTask(SimTask):
+    """Shared structure of the grasp-and-lift tasks: a box of hidden width placed at a random spot, hidden
+    finger stiffness, breaking above `F_BREAK` on any physics substep, success after `HOLD` steps lifted
+    `LIFT` above the table (plus whatever `holding` adds) without slipping away.
+
+    Subclasses set the class constants and may draw extra hidden parameters (`sample_extra`), change the
+    model further (`apply_extra`) and add success conditions (`holding`).
+    """
+
+    F_BREAK: float
+    LIFT: float
+    HOLD = 20
+    WIDTH_RANGE: tuple[float, float]
+    RGBA: tuple[float, float, float, float]
+    GRASP_CLEARANCE: float  # pad top above the box top at the grasp height (m): the box edge shows in touch
+
+    def sample(self, rng):
+        params = {
+            "x": float(rng.uniform(-0.03, 0.03)),
+            "y": float(rng.uniform(-0.03, 0.03)),
+            "width": float(rng.uniform(*self.WIDTH_RANGE)),
+            "stiffness": float(np.exp(rng.uniform(np.log(250.0), np.log(1500.0)))),
+        }
+        params.update(self.sample_extra(rng))  # drawn after the shared ones: the same episodes per seed
+        params["f_break"] = self.F_BREAK
+        return params
+
+    def sample_extra(self, rng: np.random.Generator) -> dict[str, float]:
+        """Hidden parameters beyond the shared ones (none by default)."""
+        return {}
+
+    def apply(self, params):
+        p = self.physics
+        p.model.geom_size[p.object_geom][1] = params["width"] / 2
+        p.model.geom_rgba[p.object_geom] = list(self.RGBA)
+        self.apply_extra(params)
+        self.set_finger_stiffness(params["stiffness"])
+        hz = self.object_spec.half_size[2]
+        adr = p.model.jnt_qposadr[p.model.body_jntadr[p.object_body]]
+        p.data.qpos[adr : adr + 7] = [params["x"], params["y"], hz, 1, 0, 0, 0]
+        p.set_hand(0.0, 0.0, 0.0, OPEN)
+
+    def apply_extra(self, params: dict[str, float]) -> None:  # noqa: B027 - optional hook
+        """Further model changes of a subclass (after the width, before the stiffness)."""
+
+    def substep(self, physics):
+        if not self.state.broken and physics.pad_normal_forces().max() > self.params["f_break"]:
+            self.mark_broken()
+
+    def grasp_height(self) -> float:
+        """hand_z joint value that puts the pad top `GRASP_CLEARANCE` above the box top."""
+        pad_top = PAD_Z + PAD_HEIGHT / 2
+        return 2 * self.object_spec.half_size[2] + self.GRASP_CLEARANCE - pad_top - HAND_START_Z
+
+    def holding(self) -> bool:
+        """Extra condition for a lifted step to count towards success (none by default)."""
+        return True
+
+    def evaluate(self):
+        ev = Events()
+        self.pop_damage(ev)
+        if ev.failed:
+            return ev
+        self.track_grasp(ev)
+        if ev.failed:
+            return ev
+        s = self.state
+        lifted = self.physics.object_pos()[2] - self.object_spec.half_size[2] >= self.LIFT
+        s.hold_steps = s.hold_steps + 1 if (lifted and self.holding()) else 0
+        if s.hold_steps >= self.HOLD:
+            ev.success = True
+        return ev
+
+
+class FragileGraspTask(GraspLiftTask):
     """Grasp a fragile box and lift it: it breaks if either pad's normal force exceeds `F_break` on any
     physics substep, and slips out below the holding force (about mg/2mu = 0.92 N). The finger stiffness
     (logU[250, 1500] N/m) and the box width (U[28, 44] mm) are hidden, so the force reached for a given
@@ -168,50 +242,9 @@ class FragileGraspTask(SimTask):
     object_spec = ObjectSpec(kind="box", half_size=(0.009, 0.022, 0.03), mass=0.15)
     F_BREAK = 2.5
     LIFT = 0.06
-    HOLD = 20
-
-    def sample(self, rng):
-        return {
-            "x": float(rng.uniform(-0.03, 0.03)),
-            "y": float(rng.uniform(-0.03, 0.03)),
-            "width": float(rng.uniform(0.028, 0.044)),
-            "stiffness": float(np.exp(rng.uniform(np.log(250.0), np.log(1500.0)))),
-            "f_break": self.F_BREAK,
-        }
-
-    def apply(self, params):
-        p = self.physics
-        p.model.geom_size[p.object_geom][1] = params["width"] / 2
-        p.model.geom_rgba[p.object_geom] = [0.85, 0.45, 0.2, 1.0]
-        self.set_finger_stiffness(params["stiffness"])
-        hz = self.object_spec.half_size[2]
-        adr = p.model.jnt_qposadr[p.model.body_jntadr[p.object_body]]
-        p.data.qpos[adr : adr + 7] = [params["x"], params["y"], hz, 1, 0, 0, 0]
-        p.set_hand(0.0, 0.0, 0.0, OPEN)
-
-    def substep(self, physics):
-        if not self.state.broken and physics.pad_normal_forces().max() > self.params["f_break"]:
-            self.mark_broken()
-
-    def grasp_height(self) -> float:
-        """hand_z joint value that puts the pad top 8 mm above the box top (the box edge shows in touch)."""
-        pad_top = PAD_Z + PAD_HEIGHT / 2
-        return 2 * self.object_spec.half_size[2] + 0.008 - pad_top - HAND_START_Z
-
-    def evaluate(self):
-        ev = Events()
-        self.pop_damage(ev)
-        if ev.failed:
-            return ev
-        self.track_grasp(ev)
-        if ev.failed:
-            return ev
-        s = self.state
-        lifted = self.physics.object_pos()[2] - self.object_spec.half_size[2] >= self.LIFT
-        s.hold_steps = s.hold_steps + 1 if lifted else 0
-        if s.hold_steps >= self.HOLD:
-            ev.success = True
-        return ev
+    WIDTH_RANGE = (0.028, 0.044)
+    RGBA = (0.85, 0.45, 0.2, 1.0)
+    GRASP_CLEARANCE = 0.008
 
 
 class WipeTask(SimTask):
@@ -317,7 +350,7 @@ class WipeTask(SimTask):
         return ev
 
 
-class PourTask(SimTask):
+class PourTask(GraspLiftTask):
     """Hold a cup while liquid is poured into it: the load grows from 60 g to a hidden 250-400 g, starting at
     a hidden time, and its centre of mass shifts sideways, so a grip that held the empty cup slips; a grip
     tight enough for the full cup from the start crushes it for stiff fingers (`F_break` = 4 N). Finger
@@ -330,35 +363,24 @@ class PourTask(SimTask):
     max_steps = SIM_TASK_EPISODE_LENGTH[name]
     object_spec = ObjectSpec(kind="box", half_size=(0.012, 0.018, 0.035), mass=0.06, rgba="0.3 0.55 0.85 1")
     F_BREAK = 4.0
+    LIFT = 0.05
+    WIDTH_RANGE = (0.030, 0.036)
+    RGBA = (0.3, 0.55, 0.85, 1.0)
+    GRASP_CLEARANCE = 0.006
     EMPTY_MASS = 0.06
     POUR_STEPS = 30
-    HOLD = 20
-    LIFT = 0.05
 
-    def sample(self, rng):
+    def sample_extra(self, rng):
         return {
-            "x": float(rng.uniform(-0.03, 0.03)),
-            "y": float(rng.uniform(-0.03, 0.03)),
-            "width": float(rng.uniform(0.030, 0.036)),
-            "stiffness": float(np.exp(rng.uniform(np.log(250.0), np.log(1500.0)))),
             "full_mass": float(rng.uniform(0.25, 0.40)),
             "pour_start": float(rng.integers(85, 101)),
             "com_shift": float(rng.uniform(-0.008, 0.008)),
-            "f_break": self.F_BREAK,
         }
 
-    def apply(self, params):
-        p = self.physics
-        m = p.model
-        m.geom_size[p.object_geom][1] = params["width"] / 2
-        m.geom_rgba[p.object_geom] = [0.3, 0.55, 0.85, 1.0]
-        self._base_inertia = getattr(self, "_base_inertia", m.body_inertia[p.object_body].copy())
+    def apply_extra(self, params):
+        m = self.physics.model
+        self._base_inertia = getattr(self, "_base_inertia", m.body_inertia[self.physics.object_body].copy())
         self._set_load(0.0)
-        self.set_finger_stiffness(params["stiffness"])
-        hz = self.object_spec.half_size[2]
-        adr = m.jnt_qposadr[m.body_jntadr[p.object_body]]
-        p.data.qpos[adr : adr + 7] = [params["x"], params["y"], hz, 1, 0, 0, 0]
-        p.set_hand(0.0, 0.0, 0.0, OPEN)
 
     def _set_load(self, fraction: float) -> None:
         p, prm = self.physics, self.params
@@ -371,29 +393,9 @@ class PourTask(SimTask):
         t = self.state.step - self.params["pour_start"]
         self._set_load(float(np.clip(t / self.POUR_STEPS, 0.0, 1.0)))
 
-    def grasp_height(self) -> float:
-        pad_top = PAD_Z + PAD_HEIGHT / 2
-        return 2 * self.object_spec.half_size[2] + 0.006 - pad_top - HAND_START_Z
-
-    def substep(self, physics):
-        if not self.state.broken and physics.pad_normal_forces().max() > self.params["f_break"]:
-            self.mark_broken()
-
-    def evaluate(self):
-        ev = Events()
-        self.pop_damage(ev)
-        if ev.failed:
-            return ev
-        self.track_grasp(ev)
-        if ev.failed:
-            return ev
-        s = self.state
-        poured = s.step >= self.params["pour_start"] + self.POUR_STEPS
-        lifted = self.physics.object_pos()[2] - self.object_spec.half_size[2] >= self.LIFT
-        s.hold_steps = s.hold_steps + 1 if (poured and lifted) else 0
-        if s.hold_steps >= self.HOLD:
-            ev.success = True
-        return ev
+    def holding(self) -> bool:
+        """Only the steps after the pour has ended count."""
+        return self.state.step >= self.params["pour_start"] + self.POUR_STEPS
 
 
 TASKS: dict[str, type[SimTask]] = {t.name: t for t in (FragileGraspTask, WipeTask, PourTask)}
