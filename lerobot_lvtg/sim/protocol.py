@@ -27,6 +27,7 @@ import math
 import os
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -304,6 +305,7 @@ def run_task_seed(
         encoder = enc_dir / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK / PRETRAINED_MODEL_DIR
     every = budget.train_steps // budget.curve_points
     threads = max(1, (os.cpu_count() or 1) // budget.jobs) if budget.jobs > 1 else None
+    offline_lock = threading.Lock()
 
     def run_variant(variant: str) -> tuple[list, dict, dict]:
         """Train one variant, then score its checkpoints: (curve, execution sweep, timings)."""
@@ -328,7 +330,10 @@ def run_task_seed(
                 f"[{task} seed {seed}] {variant} step {step}: offline on {budget.heldout_demos} held-out demos"
             )
             t0 = time.perf_counter()
-            offline_step = evaluate_policy_offline(checkpoint, repo, ds, heldout)
+            # In this process, so one variant at a time: concurrent video decoding in one process crashes
+            # FFmpeg's libavutil (measured: a segfault with --jobs=2).
+            with offline_lock:
+                offline_step = evaluate_policy_offline(checkpoint, repo, ds, heldout)
             stage_times[f"offline_{variant}_{step}"] = time.perf_counter() - t0
             metrics_file = root / f"eval_{variant}_{step}.json"
             say(f"[{task} seed {seed}] {variant} step {step}: lvtg-sim-eval, {episodes} episodes")
