@@ -16,7 +16,7 @@ from lerobot_lvtg.tactile.enhance import enhance
 
 
 def _imagenet_stats(dataset):
-    """The dataset's stats after LeRobot's `use_imagenet_stats=True` (datasets/factory.py L137-142)."""
+    """The dataset's stats after LeRobot's `use_imagenet_stats=True` (`lerobot.datasets.factory.make_dataset`)."""
     stats = {k: dict(v) for k, v in dataset.meta.stats.items()}
     for key in dataset.meta.camera_keys:
         for name, value in IMAGENET_STATS.items():
