@@ -29,32 +29,38 @@ EXPECTED_REGISTRATIONS: dict[str, set[str]] = {
 }
 
 
+# Python run in a fresh interpreter: LeRobot's own discovery, then `registries` holds every registry's names.
+STOCK_DISCOVERY_CODE = textwrap.dedent(
+    """
+    import json, sys
+    from lerobot.utils.import_utils import register_third_party_plugins
+    from lerobot.cameras.configs import CameraConfig
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.envs.configs import EnvConfig
+    from lerobot.optim.optimizers import OptimizerConfig
+    from lerobot.processor.pipeline import ProcessorStepRegistry
+    from lerobot.robots.config import RobotConfig
+    from lerobot.teleoperators.config import TeleoperatorConfig
+    assert "lerobot_lvtg" not in sys.modules
+    register_third_party_plugins()
+    registries = {
+        "policy": sorted(PreTrainedConfig.get_known_choices()),
+        "camera": sorted(CameraConfig.get_known_choices()),
+        "robot": sorted(RobotConfig.get_known_choices()),
+        "teleop": sorted(TeleoperatorConfig.get_known_choices()),
+        "env": sorted(EnvConfig.get_known_choices()),
+        "processor": sorted(ProcessorStepRegistry.list()),
+        "optimizer": sorted(OptimizerConfig.get_known_choices()),
+    }
+    """
+)
+
+
 def _registries_after_stock_discovery() -> dict[str, list[str]]:
     """Run LeRobot's own `register_third_party_plugins()` in a fresh interpreter, never importing us."""
-    code = textwrap.dedent(
-        """
-        import json, sys
-        from lerobot.utils.import_utils import register_third_party_plugins
-        from lerobot.cameras.configs import CameraConfig
-        from lerobot.configs.policies import PreTrainedConfig
-        from lerobot.envs.configs import EnvConfig
-        from lerobot.optim.optimizers import OptimizerConfig
-        from lerobot.processor.pipeline import ProcessorStepRegistry
-        from lerobot.robots.config import RobotConfig
-        from lerobot.teleoperators.config import TeleoperatorConfig
-        assert "lerobot_lvtg" not in sys.modules
-        register_third_party_plugins()
-        print(json.dumps({
-            "imported": "lerobot_lvtg" in sys.modules,
-            "policy": sorted(PreTrainedConfig.get_known_choices()),
-            "camera": sorted(CameraConfig.get_known_choices()),
-            "robot": sorted(RobotConfig.get_known_choices()),
-            "teleop": sorted(TeleoperatorConfig.get_known_choices()),
-            "env": sorted(EnvConfig.get_known_choices()),
-            "processor": sorted(ProcessorStepRegistry.list()),
-            "optimizer": sorted(OptimizerConfig.get_known_choices()),
-        }))
-        """
+    code = (
+        STOCK_DISCOVERY_CODE
+        + 'print(json.dumps({"imported": "lerobot_lvtg" in sys.modules, **registries}))\n'
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])

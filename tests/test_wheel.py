@@ -18,7 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from test_package import EXPECTED_REGISTRATIONS
+from test_package import EXPECTED_REGISTRATIONS, STOCK_DISCOVERY_CODE
 
 pytestmark = [pytest.mark.wheel, pytest.mark.slow]
 
@@ -70,19 +70,8 @@ def wheel_env(tmp_path_factory) -> Path:
 
 
 def test_wheel_registers_everything_and_ships_its_data(wheel_env):
-    code = textwrap.dedent(
+    code = STOCK_DISCOVERY_CODE + textwrap.dedent(
         """
-        import json, sys
-        from lerobot.utils.import_utils import register_third_party_plugins
-        from lerobot.cameras.configs import CameraConfig
-        from lerobot.configs.policies import PreTrainedConfig
-        from lerobot.envs.configs import EnvConfig
-        from lerobot.optim.optimizers import OptimizerConfig
-        from lerobot.processor.pipeline import ProcessorStepRegistry
-        from lerobot.robots.config import RobotConfig
-        from lerobot.teleoperators.config import TeleoperatorConfig
-        assert "lerobot_lvtg" not in sys.modules
-        register_third_party_plugins()
         import lerobot_lvtg
         from lerobot_lvtg.configs import packaged_configs
         from pathlib import Path
@@ -91,13 +80,7 @@ def test_wheel_registers_everything_and_ships_its_data(wheel_env):
         cals = {p.name: TactileCalibration.load(p).content_hash() for p in sorted(sim_calibrations.glob("*.json"))}
         print(json.dumps({
             "file": lerobot_lvtg.__file__,
-            "policy": sorted(PreTrainedConfig.get_known_choices()),
-            "camera": sorted(CameraConfig.get_known_choices()),
-            "robot": sorted(RobotConfig.get_known_choices()),
-            "teleop": sorted(TeleoperatorConfig.get_known_choices()),
-            "env": sorted(EnvConfig.get_known_choices()),
-            "processor": sorted(ProcessorStepRegistry.list()),
-            "optimizer": sorted(OptimizerConfig.get_known_choices()),
+            **registries,
             "calibrations": cals,
             "configs": {rel: str(p) for rel, p in packaged_configs().items()},
         }))

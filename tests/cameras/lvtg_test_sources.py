@@ -68,3 +68,22 @@ def write_ffv1_video(path: Path, frames_rgb: list[np.ndarray], fps: int = 30) ->
         writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
     writer.release()
     return path
+
+
+def two_finger_sources(tmp_path: Path) -> dict:
+    """The recording tests' two fingers: `lvtg` camera settings (left from a PNG folder, right from an FFV1
+    video of other frames, each with its own calibration), the calibrations and the raw frames they play."""
+    left_cal = make_calibration(reference_from=raw_frames(1, seed=9)[0])
+    right_cal = make_calibration(reference_from=raw_frames(1, seed=8)[0], alpha=0.6)
+    left_frames, right_frames = raw_frames(5, seed=1, press=True), raw_frames(4, seed=2, press=True)
+    left = {
+        "type": "lvtg", "index_or_path": write_png_folder(tmp_path / "left_raw", left_frames), "fps": 30,
+        "width": 96, "height": 72, "calibration_path": left_cal.save(tmp_path / "calib" / "left.json"),
+        "warmup_s": 0, "drift_threshold": None,
+    }  # fmt: skip
+    right = {
+        **left, "index_or_path": write_ffv1_video(tmp_path / "right_raw.avi", right_frames),
+        "calibration_path": right_cal.save(tmp_path / "calib" / "right.json"),
+    }  # fmt: skip
+    return {"left": left, "right": right, "left_cal": left_cal, "right_cal": right_cal,
+            "left_frames": left_frames, "right_frames": right_frames}  # fmt: skip

@@ -17,7 +17,7 @@ from huggingface_hub.hf_api import DEFAULT_IGNORE_PATTERNS
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 from lvtg_doubles import JOINTS, LVTGTestArm
-from lvtg_test_sources import ROI_SIZE, make_calibration, raw_frames, write_ffv1_video, write_png_folder
+from lvtg_test_sources import ROI_SIZE, make_calibration, two_finger_sources
 
 from lerobot_lvtg.cameras.lvtg import LVTGCameraConfig
 from lerobot_lvtg.datasets.recording import lerobot_record_dataset_class, tactile_features_as_images
@@ -70,18 +70,10 @@ class HubRecorder:
 @pytest.fixture
 def recorded(tmp_path, monkeypatch):
     """Record 2 episodes with LeRobot's `record()` via `lvtg_record`, pushing to a patched Hub."""
-    left_frames, right_frames = raw_frames(5, seed=1, press=True), raw_frames(4, seed=2, press=True)
-    left_cal = make_calibration(reference_from=raw_frames(1, seed=9)[0])
-    right_cal = make_calibration(reference_from=raw_frames(1, seed=8)[0], alpha=0.6)
-    left = {
-        "type": "lvtg", "index_or_path": write_png_folder(tmp_path / "left_raw", left_frames), "fps": 30,
-        "width": 96, "height": 72, "calibration_path": left_cal.save(tmp_path / "calib" / "left.json"),
-        "warmup_s": 0, "drift_threshold": None,
-    }  # fmt: skip
-    right = {
-        **left, "index_or_path": write_ffv1_video(tmp_path / "right_raw.avi", right_frames),
-        "calibration_path": right_cal.save(tmp_path / "calib" / "right.json"), "output": "enhanced",
-    }  # fmt: skip
+    fingers = two_finger_sources(tmp_path)
+    left_cal, right_cal = fingers["left_cal"], fingers["right_cal"]
+    left_frames, right_frames = fingers["left_frames"], fingers["right_frames"]
+    left, right = fingers["left"], {**fingers["right"], "output": "enhanced"}
     cameras = json.dumps({"tactile_left": left, "tactile_right": right}, default=str)
     root = tmp_path / "dataset"
     # The command line of `lvtg-record`, parsed by LeRobot's parser (parser.wrap + draccus).

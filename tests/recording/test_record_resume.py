@@ -18,7 +18,7 @@ import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 from lvtg_doubles import LVTGTestArm
-from lvtg_test_sources import make_calibration, raw_frames, write_ffv1_video, write_png_folder
+from lvtg_test_sources import two_finger_sources
 
 from lerobot_lvtg.cameras.lvtg import LVTGCameraConfig
 from lerobot_lvtg.datasets.interrupted import recover_interrupted_recording
@@ -43,18 +43,14 @@ HERE = Path(__file__).resolve().parent
 
 def _setup(tmp_path: Path) -> dict:
     """Sources, calibrations and the base `lvtg-record` arguments for a dataset in `tmp_path/dataset`."""
-    left_cal = make_calibration(reference_from=raw_frames(1, seed=9)[0])
-    right_cal = make_calibration(reference_from=raw_frames(1, seed=8)[0], alpha=0.6)
-    left_frames, right_frames = raw_frames(5, seed=1, press=True), raw_frames(4, seed=2, press=True)
-    left = {
-        "type": "lvtg", "index_or_path": write_png_folder(tmp_path / "left_raw", left_frames), "fps": 30,
-        "width": 96, "height": 72, "calibration_path": left_cal.save(tmp_path / "calib" / "left.json"),
-        "warmup_s": 0, "drift_threshold": None,
-    }  # fmt: skip
-    right = {
-        **left, "index_or_path": write_ffv1_video(tmp_path / "right_raw.avi", right_frames),
-        "calibration_path": right_cal.save(tmp_path / "calib" / "right.json"),
-    }  # fmt: skip
+    fingers = two_finger_sources(tmp_path)
+    left, right, left_cal, right_cal = (
+        fingers["left"],
+        fingers["right"],
+        fingers["left_cal"],
+        fingers["right_cal"],
+    )
+    left_frames, right_frames = fingers["left_frames"], fingers["right_frames"]
     cameras = {"tactile_left": left, "tactile_right": right}
     root = tmp_path / "dataset"
     return {
