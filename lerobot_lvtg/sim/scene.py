@@ -139,7 +139,10 @@ def build_scene_xml(
   <worldbody>
     <light pos="0 -0.3 0.8" dir="0 0.3 -1" diffuse="0.8 0.8 0.8" castshadow="false"/>
     <geom name="table" type="plane" size="0.5 0.5 0.01" material="table"/>
-    <camera name="front" pos="0 -0.42 0.2" xyaxes="1 0 0 0 0.35 0.94" fovy="40"/>
+    <!-- 30 deg off the jaws' plane, looking at the grasp: the fingers close along y, so a camera looking
+         along y (as this one did) sees a 5 mm y error, the margin between a grasp and landing a finger on the
+         box, as under a pixel of depth; from here it shows as the box's place between the two fingers. -->
+    <camera name="front" pos="0.346 -0.2 0.22" xyaxes="0.5 0.866 0 -0.355 0.205 0.912" fovy="40"/>
     {object_body}
     {plate_body}
     <body name="hand_x" pos="0 0 {HAND_START_Z}" gravcomp="1">
