@@ -37,6 +37,7 @@ import torchvision
 from huggingface_hub import ModelCard, PyTorchModelHubMixin, constants, hf_hub_download
 from safetensors.torch import load_file, load_model
 from torch import Tensor, nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from lerobot_lvtg.encoder.configuration_lvtg_encoder import LVTGEncoderConfig
 from lerobot_lvtg.encoder.loss import ClipLoss
@@ -73,6 +74,30 @@ class ResNetTrunk(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         """(B, 3, H, W) -> (B, C) pooled features."""
         return torch.flatten(F.adaptive_avg_pool2d(self.feature_map(x), 1), 1)
+
+
+def _fold(conv: nn.Conv2d, bn: nn.Module) -> nn.Conv2d:
+    return fuse_conv_bn_eval(conv, bn) if isinstance(bn, _BN_TYPES) else conv
+
+
+def fold_batch_norms_(trunk: ResNetTrunk) -> ResNetTrunk:
+    """Fold every batch norm of `trunk` into the convolution before it, in place; for inference only.
+
+    In eval mode a batch norm is a per-channel affine map, so conv -> BN equals one convolution with scaled
+    weights and a bias (`torch.nn.utils.fusion.fuse_conv_bn_eval`): the same function up to float rounding,
+    with one pass less over every activation, which is most of the cost of small images on a CPU.
+    """
+    trunk.eval().requires_grad_(False)
+    trunk.conv1, trunk.bn1 = _fold(trunk.conv1, trunk.bn1), nn.Identity()
+    for layer in (trunk.layer1, trunk.layer2, trunk.layer3, trunk.layer4):
+        for block in layer:
+            for i in (1, 2, 3):  # BasicBlock has conv1/bn1 and conv2/bn2, Bottleneck also conv3/bn3
+                if hasattr(block, f"conv{i}"):
+                    setattr(block, f"conv{i}", _fold(getattr(block, f"conv{i}"), getattr(block, f"bn{i}")))
+                    setattr(block, f"bn{i}", nn.Identity())
+            if block.downsample is not None:
+                block.downsample = nn.Sequential(_fold(block.downsample[0], block.downsample[1]))
+    return trunk
 
 
 def load_backbone_state_dict(spec: str) -> dict[str, Tensor]:
@@ -247,6 +272,14 @@ class LVTGEncoder(
                 if isinstance(m, _BN_TYPES):
                     m.eval()
         return self
+
+    def folded_for_inference(self) -> "LVTGEncoder":
+        """A frozen eval-mode copy whose f_v and f_t have their batch norms folded (`fold_batch_norms_`), for
+        consumers that only run it forward; `self` and its state dict are left as they are."""
+        folded = copy.deepcopy(self).eval().requires_grad_(False)
+        fold_batch_norms_(folded.f_v)
+        fold_batch_norms_(folded.f_t)
+        return folded
 
     @property
     def temperature(self) -> float:

@@ -219,3 +219,36 @@ def test_visual_feature_standardisation_is_stored_and_applied(tmp_path):
     loaded = LVTGEncoder.from_pretrained(tmp_path / "enc")
     assert torch.equal(loaded.visual_feature_mean, model.visual_feature_mean)
     assert torch.equal(loaded.project_visual(feats), model.project_visual(feats))
+
+
+def test_folded_inference_copy_computes_the_same_embeddings():
+    torch.manual_seed(0)
+    model = LVTGEncoder(LVTGEncoderConfig(embed_dim=16), load_backbone_weights=False).eval()
+    # Non-trivial batch-norm statistics and affine terms, as after training (fresh ones are the identity).
+    gen = torch.Generator().manual_seed(1)
+    for m in model.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.copy_(torch.randn(m.num_features, generator=gen) * 0.3)
+            m.running_var.copy_(torch.rand(m.num_features, generator=gen) + 0.5)
+            m.weight.data.copy_(torch.rand(m.num_features, generator=gen) + 0.5)
+            m.bias.data.copy_(torch.randn(m.num_features, generator=gen) * 0.1)
+    before = _snapshot(model)
+    folded = model.folded_for_inference()
+    batch = _batch()
+    tactile = {LEFT: batch[LEFT], RIGHT: batch[RIGHT]}
+    torch.testing.assert_close(
+        folded.encode_visual(batch[FRONT]), model.encode_visual(batch[FRONT]), atol=1e-5, rtol=1e-4
+    )
+    torch.testing.assert_close(
+        folded.encode_tactile(tactile, batch[STATE]),
+        model.encode_tactile(tactile, batch[STATE]),
+        atol=1e-5,
+        rtol=1e-4,
+    )
+    for key, fmap in model.tactile_feature_maps(tactile).items():
+        torch.testing.assert_close(folded.tactile_feature_maps(tactile)[key], fmap, atol=1e-4, rtol=1e-4)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
+    # The original keeps its batch norms and every tensor of its state dict.
+    assert sum(isinstance(m, torch.nn.BatchNorm2d) for m in model.modules()) == 40  # 2 ResNet-18 trunks
+    after = model.state_dict()
+    assert before.keys() == after.keys() and all(torch.equal(before[k], after[k]) for k in before)

@@ -187,3 +187,68 @@ def test_pretrained_mode_through_lerobot_factories(tmp_path, synthetic_dataset):
     make_policy(cfg2, ds_meta=synthetic_dataset.meta)
     with pytest.raises(ValueError, match="observation.images.tactile_left"):
         make_pre_post_processors(cfg2, dataset_stats=synthetic_dataset.meta.stats)
+
+
+def test_folded_encoder_is_not_saved_and_follows_loaded_weights(encoder_dir, pretrained_policy):
+    policy = copy.deepcopy(pretrained_policy).eval()
+    branch = policy.model.tactile_branch
+    batch = _with_raw_inputs(random_batch())
+    branch(batch)  # builds the folded copy
+    assert branch._folded is not None
+    assert set(policy.state_dict()) == set(pretrained_policy.state_dict())  # the copy is not in checkpoints
+    # Load other encoder weights: the tokens must follow them, not a stale folded copy.
+    state = policy.state_dict()
+    key = "model.tactile_branch.encoder.g_t.weight"
+    state[key] = state[key] * 2.0
+    policy.load_state_dict(state)
+    assert branch._folded is None
+    reference = LVTGEncoder.from_pretrained(encoder_dir).eval()
+    reference.g_t.weight.data.mul_(2.0)
+    t = reference.encode_tactile({k: batch[k] for k in TACTILE_KEYS}, batch[OBS_STATE])
+    torch.testing.assert_close(branch(batch)[0][0], branch.tactile_proj(t), atol=1e-5, rtol=1e-4)
+
+
+def test_finetuning_trains_the_tactile_tower_only(encoder_dir):
+    torch.manual_seed(0)
+    cfg = tiny_lvtg_config(
+        tactile_mode="pretrained", tactile_encoder_path=str(encoder_dir), tactile_encoder_finetune=True
+    )
+    policy = ACTLVTGPolicy(cfg)
+    branch = policy.model.tactile_branch
+    encoder = branch.encoder
+    before = copy.deepcopy(encoder.state_dict())
+    batch = _with_raw_inputs(random_batch())
+    policy.eval()
+    tokens_before = branch(batch)[0].detach()
+    optimizer = torch.optim.SGD([p for p in policy.parameters() if p.requires_grad], lr=1e-1)
+    policy.train()
+    assert not encoder.training  # batch-norm statistics stay fixed
+    loss, _ = policy.forward(batch)
+    loss.backward()
+    optimizer.step()
+    assert all(p.grad is not None for p in encoder.g_t.parameters())
+    assert all(
+        p.grad is None and not p.requires_grad for p in (*encoder.f_v.parameters(), *encoder.g_v.parameters())
+    )
+    after = encoder.state_dict()
+    changed = {k for k in after if not torch.equal(after[k], before[k])}
+    assert changed and all(k.startswith(("f_t.", "g_t.")) for k in changed)
+    assert not any("running" in k for k in changed)
+    # Evaluation uses the updated tower (the folded inference copy is rebuilt, not stale).
+    policy.eval()
+    t = encoder.encode_tactile({k: batch[k] for k in TACTILE_KEYS}, batch[OBS_STATE])
+    tokens_after = branch(batch)[0]
+    torch.testing.assert_close(tokens_after[0], branch.tactile_proj(t), atol=1e-5, rtol=1e-4)
+    assert not torch.allclose(tokens_after[0], tokens_before[0])
+
+
+@pytest.mark.parametrize(
+    ("overrides", "match"),
+    [
+        ({"tactile_mode": "raw"}, "needs `tactile_mode='pretrained'`"),
+        ({"tactile_mode": "pretrained", "tactile_cache_features": True}, "cannot be cached"),
+    ],
+)
+def test_finetuning_refuses_what_it_cannot_do(overrides, match):
+    with pytest.raises(ValueError, match=match):
+        tiny_lvtg_config(tactile_encoder_finetune=True, **overrides)

@@ -15,11 +15,10 @@ from lerobot.configs.types import PolicyFeature
 from lerobot.optim.optimizers import AdamWConfig, OptimizerConfig
 from lerobot.policies.act.configuration_act import ACTConfig
 
-from lerobot_lvtg.constants import TACTILE_IMAGE_PREFIX
+from lerobot_lvtg.constants import TACTILE_ENHANCE_MODES, TACTILE_IMAGE_PREFIX
 
 TACTILE_MODES = ("none", "raw", "pretrained")
 TACTILE_TOKEN_MODES = ("pooled", "feature_map")
-TACTILE_ENHANCE_MODES = ("auto", "always", "never")
 TACTILE_DIAGNOSTICS = ("none", "zero", "shuffle")
 
 
@@ -73,6 +72,9 @@ class ACTLVTGConfig(ACTConfig):
         tactile_cache_features: "pretrained" mode: cache the frozen encoder's embeddings per dataset frame
             (keyed by the batch's `index`) during training, so each frame is encoded once. Only valid
             without image augmentation (cached embeddings are of the first view of a frame).
+        tactile_encoder_finetune: "pretrained" mode: train the encoder's tactile tower (f_t and g_t) with the
+            policy, at `optimizer_lr`, its batch-norm statistics kept fixed; f_v and g_v stay frozen. Off by
+            default (the paper freezes the encoder). Not with `tactile_cache_features` (t changes every step).
         tactile_enhance: Whether the preprocessor applies the contact enhancement (`lvtg_tactile_enhance`)
             to the tactile streams. "auto": when the dataset carries LVTG calibrations for them (datasets of
             rectified frames do); "always": required; "never": off (e.g. the dataset already holds enhanced
@@ -111,6 +113,7 @@ class ACTLVTGConfig(ACTConfig):
     tactile_embed_dim: int | None = None
     tactile_use_visual_embedding: bool = True
     tactile_cache_features: bool = False
+    tactile_encoder_finetune: bool = False
     # Preprocessing.
     tactile_enhance: str = "auto"
     tactile_calibration_root: str | None = None
@@ -139,6 +142,13 @@ class ACTLVTGConfig(ACTConfig):
             )
         if self.tactile_keys is not None and len(set(self.tactile_keys)) != len(self.tactile_keys):
             raise ValueError(f"`tactile_keys` has duplicates: {self.tactile_keys}.")
+        if self.tactile_encoder_finetune and self.tactile_mode != "pretrained":
+            raise ValueError("`tactile_encoder_finetune=true` needs `tactile_mode='pretrained'`.")
+        if self.tactile_encoder_finetune and self.tactile_cache_features:
+            raise ValueError(
+                "`tactile_encoder_finetune=true` trains f_t, so its embeddings cannot be cached: set "
+                "`tactile_cache_features=false`."
+            )
         if self.input_image_size is not None and len(self.input_image_size) != 2:
             raise ValueError(f"`input_image_size` must be [height, width]. Got {self.input_image_size}.")
 

@@ -172,14 +172,19 @@ class FrozenEncoderTokens(nn.Module):
     """The "pretrained" tactile branch: tokens from the frozen LVTG encoder.
 
     The encoder is kept in eval mode and run without gradients (no backward through it); only the
-    projections from its embedding space to ACT's `dim_model` are trained.
+    projections from its embedding space to ACT's `dim_model` are trained. With `tactile_encoder_finetune`
+    the tactile tower (f_t, g_t) trains with the policy too; its batch norms keep their statistics.
     """
 
     def __init__(self, config: ACTLVTGConfig, encoder: nn.Module):
         super().__init__()
         self.encoder = encoder
+        self.finetune = config.tactile_encoder_finetune
         for p in self.encoder.parameters():
             p.requires_grad_(False)
+        if self.finetune:
+            encoder.f_t.requires_grad_(True)
+            encoder.g_t.requires_grad_(True)
         enc_cfg = encoder.config
         self.tactile_keys = list(config.tactile_features)
         self.visual_key = enc_cfg.visual_key
@@ -201,18 +206,34 @@ class FrozenEncoderTokens(nn.Module):
             self.pos_2d = ACTSinusoidalPositionEmbedding2d(d // 2)
         # Frame index -> (t, v) embeddings; filled during training when `tactile_cache_features`.
         self._cache: dict[int, Tensor] = {}
+        # The encoder only ever runs forward, so a copy with its batch norms folded into the convolutions
+        # runs it (`LVTGEncoder.folded_for_inference`): built on first use, again after a state-dict load
+        # or a move to another device or dtype. Not a submodule: the checkpoint holds `encoder` alone.
+        self._folded: tuple[nn.Module, tuple] | None = None
+        self.register_load_state_dict_post_hook(lambda module, _keys: setattr(module, "_folded", None))
 
     def train(self, mode: bool = True) -> FrozenEncoderTokens:
         super().train(mode)
         self.encoder.eval()  # frozen: its batch norms and dropout never switch to training behaviour
         return self
 
+    def inference_encoder(self) -> nn.Module:
+        """The frozen encoder with its batch norms folded (the same function up to float rounding)."""
+        reference = next(self.encoder.parameters())
+        # In-place weight updates (a fine-tuning optimiser step) bump the tensors' version counters.
+        versions = sum(p._version for p in self.encoder.parameters()) if self.finetune else 0
+        placement = (reference.device, reference.dtype, versions)
+        if self._folded is None or self._folded[1] != placement:
+            self._folded = (self.encoder.folded_for_inference(), placement)
+        return self._folded[0]
+
     def _embed(self, batch: dict[str, Tensor]) -> Tensor:
         """(B, 2, E): the frozen tactile and visual embeddings (t, v) of each sample."""
+        encoder = self.inference_encoder()
         tactile = {k: batch[k] for k in self.tactile_keys}
         state = batch[raw_input_key(OBS_STATE)]
-        t = self.encoder.encode_tactile(tactile, state)
-        v = self.encoder.encode_visual(batch[raw_input_key(self.visual_key)]) if self.use_visual else t
+        t = encoder.encode_tactile(tactile, state)
+        v = encoder.encode_visual(batch[raw_input_key(self.visual_key)]) if self.use_visual else t
         return torch.stack([t, v], dim=1)
 
     @torch.no_grad()
@@ -234,7 +255,14 @@ class FrozenEncoderTokens(nn.Module):
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
         """Tokens (T, B, D), positional embeddings (T, 1, D) and which are tactile (T,) bool."""
-        emb = self.embeddings(batch).detach()  # (B, 2, E)
+        training_tower = self.finetune and self.training
+        if training_tower:  # t with gradients to f_t and g_t; the weights change every step: no folding
+            tactile = {k: batch[k] for k in self.tactile_keys}
+            t = self.encoder.encode_tactile(tactile, batch[raw_input_key(OBS_STATE)])
+            v = self.encoder.encode_visual(batch[raw_input_key(self.visual_key)]) if self.use_visual else t
+            emb = torch.stack([t, v], dim=1)  # (B, 2, E)
+        else:
+            emb = self.embeddings(batch).detach()  # (B, 2, E)
         tokens = [self.tactile_proj(emb[:, 0])[None]]
         is_tactile = [True]
         if self.visual_proj is not None:
@@ -242,10 +270,11 @@ class FrozenEncoderTokens(nn.Module):
             is_tactile.append(False)
         pos = [self.pos_embed.weight[:, None]]  # (n_1d, 1, D)
         if self.feature_map_tokens:
-            with torch.no_grad():
-                fmaps = self.encoder.tactile_feature_maps({k: batch[k] for k in self.tactile_keys})
+            encoder = self.encoder if training_tower else self.inference_encoder()
+            with torch.set_grad_enabled(training_tower):
+                fmaps = encoder.tactile_feature_maps({k: batch[k] for k in self.tactile_keys})
             for i, key in enumerate(self.tactile_keys):
-                fmap = fmaps[key].detach()
+                fmap = fmaps[key] if training_tower else fmaps[key].detach()
                 tokens.append(einops.rearrange(self.fmap_proj[i](fmap), "b d h w -> (h w) b d"))
                 is_tactile.extend([True] * tokens[-1].shape[0])
                 cell_pos = einops.rearrange(self.pos_2d(fmap).to(fmap.dtype), "1 d h w -> (h w) 1 d")
