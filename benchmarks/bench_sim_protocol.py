@@ -1,6 +1,6 @@
 """The paper's protocol, end to end on the simulated LVTG tasks.
 
-A thin CLI over `lerobot_lvtg.sim.protocol`: for every task and seed, generate expert demos
+A thin CLI over `lerobot_lvtg.benchmark.sim_protocol`: for every task and seed, generate expert demos
 (`lvtg-sim-generate`), pretrain the visuo-tactile encoder on them (`lvtg-pretrain`), train the three
 `act_lvtg` variants with identical data, steps and batch size (`lerobot-train
 --policy.tactile_mode=none|raw|pretrained`), evaluate each on the same evaluation seeds (`lvtg-sim-eval`,
@@ -23,7 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from lerobot_lvtg.sim.protocol import (
+from lerobot_lvtg.benchmark.sim_protocol import (
     EXTRA_VARIANTS,
     TASKS,
     VARIANTS,

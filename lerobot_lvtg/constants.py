@@ -15,6 +15,22 @@ def is_tactile_key(key: str, prefix: str = TACTILE_IMAGE_PREFIX) -> bool:
     return key.startswith(prefix)
 
 
+def camera_key(camera: str) -> str:
+    """`tactile_left` -> `observation.images.tactile_left` (the dataset feature key of a camera)."""
+    return f"{OBS_IMAGES}.{camera}"
+
+
+def camera_name(key: str) -> str:
+    """`observation.images.tactile_left` -> `tactile_left` (the name calibrations are stored under)."""
+    prefix = f"{OBS_IMAGES}."
+    return key[len(prefix) :] if key.startswith(prefix) else key
+
+
+# Whether tactile frames get the contact enhancement, for the encoder, the policy and their scripts
+# (`lerobot_lvtg.datasets.tactile_enhancement.resolve_tactile_enhancement`).
+TACTILE_ENHANCE_MODES = ("auto", "always", "never")
+
+
 # File types read as recorded frames (calibration images, a camera's folder source) and as videos.
 IMAGE_FILE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 VIDEO_FILE_SUFFIXES = (".mp4", ".avi", ".mkv", ".mov", ".webm", ".m4v")

@@ -29,14 +29,13 @@ from pathlib import Path
 import numpy as np
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
-from lerobot_lvtg.constants import is_tactile_key
+from lerobot_lvtg.constants import camera_key, is_tactile_key
 from lerobot_lvtg.data_import.decode import decode_encoded_image
 from lerobot_lvtg.data_import.errors import DataImportError
 from lerobot_lvtg.data_import.writer import (
     CalibrationPaths,
     ImportDatasetConfig,
     StagedDataset,
-    camera_key,
     image_feature,
     push_dataset,
     vector_feature,

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 from lerobot.utils.constants import ACTION, OBS_STATE
 
-from lerobot_lvtg.constants import TACTILE_LEFT, TACTILE_RIGHT
+from lerobot_lvtg.constants import TACTILE_LEFT, TACTILE_RIGHT, camera_key
 from lerobot_lvtg.data_import.decode import decode_compressed_image, decode_raw_image
 from lerobot_lvtg.data_import.errors import DataImportError
 from lerobot_lvtg.data_import.resample import NS_PER_S, SYNC_MODES, SyncResult, sync_streams
@@ -32,7 +32,6 @@ from lerobot_lvtg.data_import.writer import (
     CalibrationPaths,
     ImportDatasetConfig,
     StagedDataset,
-    camera_key,
     image_feature,
     push_dataset,
     vector_feature,

@@ -16,7 +16,7 @@ import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from lerobot.utils.constants import HF_LEROBOT_HOME, OBS_IMAGES
+from lerobot.utils.constants import HF_LEROBOT_HOME
 
 from lerobot_lvtg.constants import TACTILE_LEFT, TACTILE_RIGHT
 from lerobot_lvtg.data_import.errors import DataImportError
@@ -102,11 +102,6 @@ class CalibrationPaths:
             except CalibrationError as e:
                 raise DataImportError(f"`calibration.{camera}`: {e}") from e
         return out
-
-
-def camera_key(camera: str) -> str:
-    """`observation.images.<camera>`."""
-    return f"{OBS_IMAGES}.{camera}"
 
 
 def image_feature(shape: tuple[int, int, int], video: bool) -> dict:

@@ -30,9 +30,9 @@ from lerobot.datasets.compute_stats import (
     sample_indices,
 )
 from lerobot.datasets.io_utils import write_stats
-from lerobot.utils.constants import OBS_IMAGES
 from tqdm import tqdm
 
+from lerobot_lvtg.constants import camera_key
 from lerobot_lvtg.datasets.tactile_calibration import (
     CALIBRATION_DIR,
     load_dataset_calibrations,
@@ -91,7 +91,7 @@ def _resolve_keys(
     features = info["features"]
     resolved = {}
     for camera, calibration in calibrations.items():
-        key = f"{OBS_IMAGES}.{camera}"
+        key = camera_key(camera)
         if key not in features:
             raise CalibrationError(
                 f"calibration for camera {camera!r} but the dataset has no feature {key!r}"

@@ -37,9 +37,9 @@ from pathlib import Path
 from typing import Any
 
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
-from lerobot.utils.constants import OBS_IMAGES
 
 from lerobot_lvtg.cameras.lvtg.configuration_lvtg import LVTGCameraConfig
+from lerobot_lvtg.constants import camera_key
 from lerobot_lvtg.datasets.interrupted import make_episode_durable, recover_interrupted_recording
 from lerobot_lvtg.datasets.tactile_calibration import (
     INDEX_FILE,
@@ -97,7 +97,7 @@ def tactile_features_as_images(features: dict[str, dict], camera_names: list[str
     """A copy of dataset `features` where the given cameras are stored as lossless images, not video."""
     features = copy.deepcopy(features)
     for name in camera_names:
-        key = f"{OBS_IMAGES}.{name}"
+        key = camera_key(name)
         if key not in features:
             raise KeyError(
                 f"tactile camera {name!r} has no dataset feature {key!r}; features: {sorted(features)}"
@@ -121,7 +121,7 @@ def write_recording_metadata(
         hashes = {name: cal.content_hash() for name, cal in load_dataset_calibrations(root).items()}
     content = {"version": RECORDING_VERSION, "cameras": {}}
     for name, cam in cameras.items():
-        key = f"{OBS_IMAGES}.{name}"
+        key = camera_key(name)
         content["cameras"][name] = {
             "feature": key,
             "output": cam.output,

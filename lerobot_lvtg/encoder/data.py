@@ -19,14 +19,11 @@ from pathlib import Path
 
 import torch
 import torch.nn.functional as F
-from lerobot.utils.constants import OBS_IMAGES
 from torch import Tensor
 
 from lerobot_lvtg.encoder.configuration_lvtg_encoder import LVTGEncoderConfig
 
 logger = logging.getLogger(__name__)
-
-TACTILE_INPUT_MODES = ("auto", "enhance", "as_stored")
 
 
 # ------------------------------------------------------------------------------------ dataset checks
@@ -204,72 +201,33 @@ class TactileInput:
         return self.transform(batch)
 
 
-def camera_name(key: str) -> str:
-    """`observation.images.tactile_left` -> `tactile_left`."""
-    prefix = f"{OBS_IMAGES}."
-    return key[len(prefix) :] if key.startswith(prefix) else key
-
-
 def make_tactile_input(root: str | Path, tactile_keys: list[str], mode: str = "auto") -> TactileInput:
     """Build the tactile transform from the calibrations stored with the dataset at `root`.
 
     Args:
         root: Dataset root.
         tactile_keys: The encoder's tactile keys.
-        mode: "enhance" (calibrations required for every key), "auto" (enhance when the dataset carries
-            calibrations for every key, else use the frames as stored, with a warning) or "as_stored".
+        mode: `tactile_enhance`: "auto", "always" or "never" (`resolve_tactile_enhancement`).
 
     Raises:
-        ValueError: Unknown mode, or "enhance" without a calibration for a key (named).
+        ValueError: Unknown mode, or a key without calibration where one is needed (named).
     """
-    if mode not in TACTILE_INPUT_MODES:
-        raise ValueError(f"`tactile_input` must be one of {TACTILE_INPUT_MODES}. Got {mode!r}.")
-    if mode == "as_stored":
-        logger.info("Tactile frames are used as stored (no enhancement).")
-        return TactileInput("as_stored", None, {})
-    from lerobot_lvtg.datasets.tactile_calibration import (
-        load_dataset_calibrations,
-        load_dataset_representations,
-    )
+    from lerobot_lvtg.datasets.tactile_enhancement import resolve_tactile_enhancement
 
-    calibrations = load_dataset_calibrations(root)
-    missing = [k for k in tactile_keys if camera_name(k) not in calibrations]
-    if missing:
-        if mode == "enhance":
-            raise ValueError(
-                f"`tactile_input=enhance` but the dataset at {root} has no calibration for {missing} "
-                f"(found: {sorted(calibrations)}). Store them with `save_dataset_calibrations` or use "
-                "`tactile_input=as_stored`."
-            )
-        logger.warning(
-            f"No stored calibration for {missing}: tactile frames are used as stored, not enhanced. "
-            "The encoder config records `tactile_representation=as_stored`."
-        )
-        return TactileInput("as_stored", None, {})
-    # What the stored frames are: rectified (the default of a recording), raw (rectify first) or enhanced.
-    stored = {k: load_dataset_representations(root).get(camera_name(k), "rectified") for k in tactile_keys}
-    by_key = {k: calibrations[camera_name(k)] for k in tactile_keys}
-    hashes = {k: c.content_hash() for k, c in by_key.items()}
-    if set(stored.values()) == {"enhanced"}:
-        logger.info("Tactile frames are stored enhanced already; used as they are.")
-        return TactileInput("enhanced", None, hashes)
-    if len(set(stored.values())) > 1:
-        raise ValueError(
-            f"Tactile keys are stored in different representations {stored}; convert them to one."
-        )
-    from lerobot_lvtg.tactile.processor_tactile import TactileEnhanceStep
-
-    rectify = stored[tactile_keys[0]] == "raw"
-    step = TactileEnhanceStep.from_calibrations(by_key, rectify=rectify)
-    shapes = {k: [3, c.roi_size[1], c.roi_size[0]] for k, c in by_key.items()} if rectify else {}
+    resolved = resolve_tactile_enhancement(root, tactile_keys, mode)
+    step = resolved.step()
+    if step is None:
+        logger.info(f"Tactile frames are used as stored ({resolved.representation}).")
+        return TactileInput(resolved.representation, None, resolved.hashes)
+    keys = list(resolved.calibrations)
 
     def transform(batch: dict[str, Tensor]) -> dict[str, Tensor]:
         out = dict(batch)
-        out.update(step.observation({k: batch[k] for k in tactile_keys}))
+        out.update(step.observation({k: batch[k] for k in keys}))
         return out
 
-    logger.info(f"Tactile frames are enhanced with the dataset's calibrations ({sorted(hashes)}).")
-    return TactileInput("enhanced", transform, hashes, shapes)
+    logger.info(f"Tactile frames are enhanced with the dataset's calibrations ({sorted(keys)}).")
+    return TactileInput(resolved.representation, transform, resolved.hashes, resolved.output_shapes())
 
 
 # ------------------------------------------------------------------------------------ augmentation

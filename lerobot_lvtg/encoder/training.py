@@ -87,7 +87,8 @@ class LVTGPretrainConfig:
         save_freq: Steps between checkpoints (the last step is always saved); <= 0 saves only the last.
         val_fraction: Fraction of episodes held out (seeded), unless `val_episodes` is given.
         val_episodes: Explicit held-out episode indices.
-        tactile_input: "auto" (enhance when the dataset stores calibrations), "enhance" or "as_stored".
+        tactile_enhance: "auto" (enhance when the dataset stores calibrations), "always" or "never", as the
+            policy's `tactile_enhance` (`resolve_tactile_enhancement`).
         augmentation: Scale/crop/brightness augmentation of both modalities (on by default).
         cache_visual_features: Precompute the frozen f_v features of every training row once and skip RGB
             decoding and the f_v pass in training; needs `augmentation.visual=false`.
@@ -113,7 +114,7 @@ class LVTGPretrainConfig:
     save_freq: int = 1000
     val_fraction: float = 0.2
     val_episodes: list[int] | None = None
-    tactile_input: str = "auto"
+    tactile_enhance: str = "auto"
     augmentation: AugmentationConfig = field(default_factory=AugmentationConfig)
     cache_visual_features: bool = False
     optimizer: AdamWConfig = field(default_factory=lambda: AdamWConfig(lr=1e-4, weight_decay=1e-2))
@@ -454,7 +455,7 @@ def build_pretrain_run(cfg: LVTGPretrainConfig) -> PretrainRun:
             f"`batch_size` {cfg.batch_size} is larger than the training split: {len(train_rows)} frames in "
             f"{len(train_eps)} episodes. Lower `batch_size` or hold out fewer episodes."
         )
-    tactile_input = make_tactile_input(dataset.root, cfg.encoder.tactile_keys, cfg.tactile_input)
+    tactile_input = make_tactile_input(dataset.root, cfg.encoder.tactile_keys, cfg.tactile_enhance)
     enc_cfg = replace(
         cfg.encoder,
         input_shapes={**shapes, **tactile_input.output_shapes},

@@ -19,9 +19,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from lerobot.configs import parser
-from lerobot.utils.constants import HF_LEROBOT_HOME, OBS_IMAGES
+from lerobot.utils.constants import HF_LEROBOT_HOME
 from lerobot.utils.utils import init_logging
 
+from lerobot_lvtg.constants import camera_key, camera_name
 from lerobot_lvtg.datasets.tactile_calibration import (
     REPRESENTATIONS,
     load_dataset_calibrations_by_camera,
@@ -71,9 +72,9 @@ def attach(cfg: AttachCalibrationConfig) -> dict[str, TactileCalibration]:
     stored, _ = load_dataset_calibrations_by_camera(root)
     calibrations = {}
     for camera, path in cfg.calibrations.items():
-        key = f"{OBS_IMAGES}.{camera}"
+        key = camera_key(camera)
         if key not in features or features[key]["dtype"] not in ("image", "video"):
-            cameras = sorted(k.removeprefix(f"{OBS_IMAGES}.") for k, f in features.items()
+            cameras = sorted(camera_name(k) for k, f in features.items()
                              if f["dtype"] in ("image", "video"))  # fmt: skip
             raise UsageError(
                 f"`calibrations`: camera {camera!r} is not an image feature of {root}; cameras: {cameras}"

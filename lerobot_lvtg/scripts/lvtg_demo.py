@@ -1,6 +1,6 @@
 """The LVTG two-stage pipeline end to end, on a small budget (the README's `make demo`).
 
-`--data=sim` (default): the paper's protocol on the simulated tasks (`lerobot_lvtg.sim.protocol`, the same
+`--data=sim` (default): the paper's protocol on the simulated tasks (`lerobot_lvtg.benchmark.sim_protocol`, the same
 code as `benchmarks/bench_sim_protocol.py`) on a budget that fits about 10 minutes on 2 CPU cores: one task,
 `lvtg-sim-generate` expert demos, `lvtg-pretrain`, `lerobot-train` of the three `act_lvtg` variants
 (tactile_mode none / raw / pretrained) and `lvtg-sim-eval` of each, the scripted expert and the best
@@ -36,7 +36,6 @@ import json
 import logging
 import os
 import re
-import subprocess
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -47,12 +46,12 @@ from lerobot.utils.utils import init_logging
 
 from lerobot_lvtg.configs import CONFIG_DIR
 from lerobot_lvtg.policies.act_lvtg.evaluation import evaluate_policy_offline
+from lerobot_lvtg.utils.commands import last_pretrained_model, run_command
 from lerobot_lvtg.utils.errors import OutputExistsError, command
 from lerobot_lvtg.utils.io import StagedDir, write_json_atomic, write_text_atomic
 
-VARIANTS = {"vision": "ACT (vision-only)", "raw": "+Tactile, no pretraining", "pretrained": "+Pretraining"}
-# Demo variant name -> act_lvtg tactile_mode in the sim protocol.
-SIM_MODES = {"vision": "none", "raw": "raw", "pretrained": "pretrained"}
+# The variants, by `act_lvtg` tactile_mode (as in the sim protocol and the `act_lvtg_<mode>_cpu.json` configs).
+VARIANTS = {"none": "ACT (vision-only)", "raw": "+Tactile, no pretraining", "pretrained": "+Pretraining"}
 DATA = ("sim", "synthetic")
 REPO_ID = "local/lvtg_synthetic"
 DEMO_MARKER = ".lvtg_demo"
@@ -85,7 +84,7 @@ class DemoConfig:
         pretrain_cache_visual_features: Compute the frozen f_v once per frame (visual augmentation off).
         policy_steps: `lerobot-train` steps of each policy variant (synthetic).
         policy_batch_size: `lerobot-train` batch size (both data sources).
-        variants: Which of "vision", "raw", "pretrained" to train.
+        variants: Which of "none" (vision-only), "raw", "pretrained" to train (`--policy.tactile_mode`).
         config_dir: Folder of the `act_lvtg_<variant>_cpu.json` training configs; default: the ones shipped
             in the package (`lerobot_lvtg/configs/policy/`, which the checkout's `configs/policy/` links to).
         seed: Seed of the dataset and of every training run.
@@ -131,21 +130,9 @@ def _progress(message: str, start: float) -> None:
     print(f"[lvtg-demo {time.monotonic() - start:6.1f}s] {message}", flush=True)
 
 
-def _run(cmd: list[str], log_file: Path, env: dict[str, str]) -> str:
-    """Run one pipeline stage, log its output to `log_file`; raise with the log's tail on failure."""
-    out = subprocess.run(cmd, capture_output=True, text=True, env=env)
-    log_file.write_text(out.stdout + out.stderr)
-    if out.returncode != 0:
-        tail = "\n".join((out.stdout + out.stderr).splitlines()[-30:])
-        raise RuntimeError(
-            f"`{' '.join(cmd[:4])} ...` failed (exit {out.returncode}); log {log_file}:\n{tail}"
-        )
-    return out.stdout + out.stderr
-
-
 def _config_dir(cfg: DemoConfig) -> Path:
     folder = cfg.config_dir or CONFIG_DIR / "policy"
-    if not (folder / "act_lvtg_vision_cpu.json").is_file():
+    if not (folder / "act_lvtg_none_cpu.json").is_file():
         raise FileNotFoundError(
             f"No act_lvtg_*_cpu.json training configs in {folder}; pass --config_dir=<a folder of them>."
         )
@@ -213,7 +200,7 @@ def demo(cfg: DemoConfig) -> dict:
 
 
 def _sim_budget(cfg: DemoConfig):
-    from lerobot_lvtg.sim.protocol import ProtocolBudget
+    from lerobot_lvtg.benchmark.sim_protocol import ProtocolBudget
 
     return ProtocolBudget(
         demos=cfg.sim_demos,
@@ -223,7 +210,7 @@ def _sim_budget(cfg: DemoConfig):
         eval_episodes=cfg.sim_eval_episodes,
         seeds=[cfg.seed],
         tasks=[cfg.sim_task],
-        variants=[SIM_MODES[v] for v in cfg.variants],
+        variants=list(cfg.variants),
         batch_size=cfg.policy_batch_size,
         blind_tune_episodes=cfg.sim_blind_tune_episodes,
     )
@@ -270,7 +257,7 @@ def _sim_verdict(summary: dict, task: str, budget) -> str:
 
 def _demo_sim(cfg: DemoConfig, out: Path, logs: Path, start: float) -> dict:
     """The paper's protocol on one sim task, small budget; prints and writes the paper-style table."""
-    from lerobot_lvtg.sim.protocol import protocol_tables, run_protocol
+    from lerobot_lvtg.benchmark.sim_protocol import protocol_tables, run_protocol
 
     budget = _sim_budget(cfg)
     _progress(
@@ -315,8 +302,7 @@ def _demo_synthetic(cfg: DemoConfig, out: Path, logs: Path, start: float) -> dic
     """Two-stage pipeline on the synthetic dataset: retrieval and held-out action errors."""
     from lerobot_lvtg.datasets.synthetic import SyntheticLVTGSpec, build_synthetic_dataset
 
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled"}
-    env.setdefault("HF_LEROBOT_HOME", str(out / "hf_lerobot"))
+    env = {"HF_LEROBOT_HOME": os.environ.get("HF_LEROBOT_HOME", str(out / "hf_lerobot"))}
     config_dir = _config_dir(cfg)
 
     _progress("--data=synthetic: running on the embedded synthetic dataset", start)
@@ -335,7 +321,7 @@ def _demo_synthetic(cfg: DemoConfig, out: Path, logs: Path, start: float) -> dic
     if "pretrained" in cfg.variants:
         _progress(f"stage 1: lvtg-pretrain, {cfg.pretrain_steps} steps", start)
         pre_dir = out / "encoder"
-        _run(
+        run_command(
             [
                 sys.executable, "-m", "lerobot_lvtg.scripts.lvtg_pretrain", *dataset_args,
                 f"--output_dir={pre_dir}", f"--steps={cfg.pretrain_steps}",
@@ -346,9 +332,9 @@ def _demo_synthetic(cfg: DemoConfig, out: Path, logs: Path, start: float) -> dic
                 f"--augmentation.visual={str(not cfg.pretrain_cache_visual_features).lower()}",
             ],
             logs / "lvtg_pretrain.log",
-            env,
+            extra_env=env,
         )  # fmt: skip
-        encoder_path = pre_dir / "checkpoints" / "last" / "pretrained_model"
+        encoder_path = last_pretrained_model(pre_dir)
         eval_file = pre_dir / "eval" / "eval_encoder.json"
         results["retrieval"] = json.loads(eval_file.read_text()) if eval_file.is_file() else None
 
@@ -356,7 +342,8 @@ def _demo_synthetic(cfg: DemoConfig, out: Path, logs: Path, start: float) -> dic
         _progress(f"stage 2: lerobot-train act_lvtg [{variant}], {cfg.policy_steps} steps", start)
         run_dir = out / f"policy_{variant}"
         extra = [f"--policy.tactile_encoder_path={encoder_path}"] if variant == "pretrained" else []
-        log = _run(
+        log = logs / f"lerobot_train_{variant}.log"
+        run_command(
             [
                 sys.executable, "-m", "lerobot.scripts.lerobot_train",
                 f"--config_path={config_dir / f'act_lvtg_{variant}_cpu.json'}", *dataset_args,
@@ -365,13 +352,13 @@ def _demo_synthetic(cfg: DemoConfig, out: Path, logs: Path, start: float) -> dic
                 f"--log_freq={max(1, cfg.policy_steps // 4)}", f"--seed={cfg.seed}",
                 f"--output_dir={run_dir}", *extra,
             ],
-            logs / f"lerobot_train_{variant}.log",
-            env,
+            log,
+            extra_env=env,
         )  # fmt: skip
         _progress(f"inference [{variant}] on held-out episodes {held_out}", start)
-        checkpoint = run_dir / "checkpoints" / "last" / "pretrained_model"
+        checkpoint = last_pretrained_model(run_dir)
         metrics = evaluate_policy_offline(checkpoint, REPO_ID, root, held_out)
-        metrics["train_l1_loss"] = _last_logged(log, "l1_loss")
+        metrics["train_l1_loss"] = _last_logged(log.read_text(), "l1_loss")
         results["policies"][variant] = metrics
 
     results["elapsed_s"] = time.monotonic() - start

@@ -47,7 +47,7 @@ class EvalEncoderConfig:
         output_dir: Where the JSON and PNG go.
         val_episodes: Held-out episodes; default from the checkpoint's `split.json`, else all.
         train_episodes: Episodes the contact probe is fitted on; default from `split.json`.
-        tactile_input: "auto" | "enhance" | "as_stored"; must give the representation the encoder expects.
+        tactile_enhance: "auto" | "always" | "never"; must give the representation the encoder expects.
         device: Torch device; default cuda when available.
         eval: Retrieval / probe options.
         overwrite: Replace the results of an earlier evaluation in `output_dir` (refused otherwise).
@@ -58,7 +58,7 @@ class EvalEncoderConfig:
     output_dir: Path = Path("outputs/lvtg_eval_encoder")
     val_episodes: list[int] | None = None
     train_episodes: list[int] | None = None
-    tactile_input: str = "auto"
+    tactile_enhance: str = "auto"
     device: str | None = None
     eval: RetrievalEvalConfig = field(default_factory=RetrievalEvalConfig)
     overwrite: bool = False
@@ -98,11 +98,11 @@ def eval_encoder(cfg: EvalEncoderConfig) -> dict:
     model = LVTGEncoder.from_pretrained(cfg.encoder_path).to(device).eval()
     dataset = LeRobotDataset(cfg.dataset.repo_id, root=root, video_backend=cfg.dataset.video_backend)
     shapes = check_dataset_features(dataset.meta.features, model.config)
-    tactile_input = make_tactile_input(dataset.root, model.config.tactile_keys, cfg.tactile_input)
+    tactile_input = make_tactile_input(dataset.root, model.config.tactile_keys, cfg.tactile_enhance)
     if tactile_input.representation != model.config.tactile_representation:
         raise UsageError(
             f"The encoder expects `{model.config.tactile_representation}` tactile images but this dataset gives "
-            f"`{tactile_input.representation}` ones (`tactile_input={cfg.tactile_input}`)."
+            f"`{tactile_input.representation}` ones (`tactile_enhance={cfg.tactile_enhance}`)."
         )
     for key, expected in model.config.input_shapes.items():
         actual = {**shapes, **tactile_input.output_shapes}.get(key)

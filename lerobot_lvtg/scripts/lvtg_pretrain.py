@@ -3,7 +3,7 @@
 Steps:
 1. Reads the dataset directly (`--dataset.repo_id`, `--dataset.root`); positives are the RGB and tactile
    frames of the same row; episodes are split into train / held-out (`--val_fraction` or `--val_episodes`).
-2. Enhances tactile frames with the calibrations stored in the dataset (`--tactile_input=auto`).
+2. Enhances tactile frames with the calibrations stored in the dataset (`--tactile_enhance=auto`).
 3. Trains f_t, g_v, g_t and tau with the symmetric InfoNCE loss (f_v frozen), with mild scale/crop/brightness
    augmentation, checkpointing atomically to `<output_dir>/checkpoints/` (`--resume=true` continues).
 4. Evaluates retrieval on the held-out episodes (trained vs untrained) and writes

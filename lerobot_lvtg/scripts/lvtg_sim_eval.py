@@ -16,16 +16,15 @@ Examples:
 """
 
 import logging
-import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import numpy as np
 from lerobot.configs import parser
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.utils.utils import init_logging
 
 from lerobot_lvtg.sim.configuration_lvtg_sim import LVTGSimEnvConfig
+from lerobot_lvtg.sim.metrics import episode_metrics, format_metrics
 from lerobot_lvtg.utils.errors import command
 from lerobot_lvtg.utils.io import write_json_atomic
 from lerobot_lvtg.utils.paths import require_local_or_hub_path, require_safetensors_file
@@ -72,46 +71,6 @@ class SimEvalConfig:
     @classmethod
     def __get_path_fields__(cls) -> list[str]:
         return ["policy"]
-
-
-def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """Wilson score interval of a success rate (95 % by default): honest at small n and at 0 or 1."""
-    if n == 0:
-        return (0.0, 1.0)
-    p = successes / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return (max(0.0, centre - half), min(1.0, centre + half))
-
-
-def summarize(results) -> dict:
-    """The paper's metrics from per-episode results (`EpisodeResult`s)."""
-    n = len(results)
-    successes = [r for r in results if r.success]
-    rate = len(successes) / n if n else 0.0
-    duration = float(np.mean([r.duration_s for r in successes])) if successes else math.nan
-    return {
-        "episodes": n,
-        "completion_rate": rate,
-        "completion_ci95": list(wilson_interval(len(successes), n)),
-        "duration_s": duration,
-        "slip_count": int(sum(r.slip_count for r in results)),
-        "slips_per_episode": float(np.mean([r.slip_count for r in results])) if n else 0.0,
-        "damage_count": int(sum(r.damage_count for r in results)),
-        "efficiency": rate / duration if successes else 0.0,
-        "failures": {
-            k: sum(r.failure == k for r in results) for k in sorted({r.failure for r in results} - {""})
-        },
-    }
-
-
-def format_metrics(name: str, m: dict) -> str:
-    head = f"{'controller':<22} {'episodes':>8} {'completion':>10} {'95% CI':>12} {'duration_s':>10} {'slips':>6} {'damage':>6} {'efficiency':>10}"
-    dur = "-" if math.isnan(m["duration_s"]) else f"{m['duration_s']:.2f}"
-    lo, hi = m["completion_ci95"]
-    row = (f"{name:<22} {m['episodes']:>8} {m['completion_rate']:>10.2f} {f'[{lo:.2f}, {hi:.2f}]':>12} {dur:>10} "
-           f"{m['slip_count']:>6} {m['damage_count']:>6} {m['efficiency']:>10.3f}")  # fmt: skip
-    return head + "\n" + row
 
 
 def evaluate_policy(cfg: SimEvalConfig, seeds) -> list:
@@ -184,7 +143,7 @@ def run(cfg: SimEvalConfig) -> dict:
         extra["blind_value"] = value
         results = run_episodes(cfg.env.task, "blind", seeds, blind_value=value)
         name = f"blind ({value * 1000:.1f} mm)"
-    metrics = {"task": cfg.env.task, "controller": cfg.controller, **summarize(results), **extra}
+    metrics = {"task": cfg.env.task, "controller": cfg.controller, **episode_metrics(results), **extra}
     print(f"lvtg_sim task {cfg.env.task!r}, seeds {cfg.seed}..{cfg.seed + cfg.n_episodes - 1}")
     print(format_metrics(name, metrics))
     if cfg.output_path:

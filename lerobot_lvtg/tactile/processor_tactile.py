@@ -18,14 +18,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 from lerobot.configs.types import PipelineFeatureType, PolicyFeature
 from lerobot.processor.pipeline import ObservationProcessorStep, ProcessorStepRegistry
-from lerobot.utils.constants import OBS_IMAGES
 
 from lerobot_lvtg.tactile.calibration import CalibrationError, TactileCalibration
 from lerobot_lvtg.tactile.enhance import BT601_WEIGHTS
@@ -87,7 +85,8 @@ _ENTRY_FIELDS = ("alpha", "gain", "roi_size", "image_size", "content_hash")
 class TactileEnhanceStep(ObservationProcessorStep):
     """Enhance (and optionally rectify) tactile images in a batched observation.
 
-    Build it with `TactileEnhanceStep.from_calibrations(...)` or `from_dataset(...)`; the constructor
+    Build it with `TactileEnhanceStep.from_calibrations(...)` (or, from a dataset's stored calibrations,
+    `lerobot_lvtg.datasets.tactile_enhancement.resolve_tactile_enhancement(...).step()`); the constructor
     alone (what the pipeline loader calls) leaves the reference tensors empty until `load_state_dict`.
 
     Args:
@@ -155,38 +154,6 @@ class TactileEnhanceStep(ObservationProcessorStep):
         step = cls(calibrations=entries, rectify=rectify, allow_missing=allow_missing)
         step.load_state_dict(state)
         return step
-
-    @classmethod
-    def from_dataset(cls, root: str | Path, rectify: bool | None = None) -> TactileEnhanceStep:
-        """Build from the calibrations stored with a dataset (`lerobot_lvtg.datasets.tactile_calibration`).
-
-        Args:
-            root: The dataset root.
-            rectify: Whether frames are raw; default: from the stored representation ("raw" -> True).
-
-        Raises:
-            CalibrationError: No calibrations, or frames stored already enhanced (enhancing twice would
-                silently produce wrong images).
-        """
-        from lerobot_lvtg.datasets.tactile_calibration import (
-            load_dataset_calibrations,
-            load_dataset_representations,
-        )
-
-        calibrations = load_dataset_calibrations(root)
-        if not calibrations:
-            raise CalibrationError(
-                f"dataset at {root} stores no tactile calibrations (meta/lvtg_calibration)"
-            )
-        representations = load_dataset_representations(root)
-        enhanced = sorted(name for name in calibrations if representations.get(name) == "enhanced")
-        if enhanced:
-            raise CalibrationError(
-                f"dataset at {root} stores {enhanced} already enhanced; do not enhance again"
-            )
-        if rectify is None:
-            rectify = any(representations.get(name) == "raw" for name in calibrations)
-        return cls.from_calibrations({f"{OBS_IMAGES}.{name}": c for name, c in calibrations.items()}, rectify)
 
     # LeRobot step API ------------------------------------------------------------------------------
 

@@ -10,6 +10,7 @@ from lerobot.utils.constants import ACTION, OBS_STATE
 from lerobot_lvtg.data_import.errors import DataImportError
 from lerobot_lvtg.data_import.hdf5 import HDF5ImportConfig, import_hdf5
 from lerobot_lvtg.data_import.writer import CalibrationPaths, ImportDatasetConfig
+from lerobot_lvtg.datasets.tactile_enhancement import resolve_tactile_enhancement
 
 HIGH = "observation.images.cam_high"
 LEFT = "observation.images.tactile_left"
@@ -220,7 +221,6 @@ def test_raw_tactile_rectified_and_usable_by_the_processor_step(tmp_path):
 
     from lerobot_lvtg.tactile.calibration import TactileCalibration
     from lerobot_lvtg.tactile.enhance import TactileEnhancer
-    from lerobot_lvtg.tactile.processor_tactile import TactileEnhanceStep
     from lerobot_lvtg.tactile.rectify import TactileRectifier
 
     rng = np.random.default_rng(6)
@@ -252,7 +252,7 @@ def test_raw_tactile_rectified_and_usable_by_the_processor_step(tmp_path):
     stored = np.stack([_uint8(ds.hf_dataset[t][LEFT]) for t in range(4)])
     np.testing.assert_array_equal(stored, np.stack([rectify(frame) for frame in raw]))
 
-    step = TactileEnhanceStep.from_dataset(result.root)
+    step = resolve_tactile_enhancement(result.root, [LEFT], "always").step()
     batch = torch.from_numpy(stored).permute(0, 3, 1, 2).float() / 255.0
     out = step.observation({LEFT: batch})[LEFT]
     enhancer = TactileEnhancer(calib.reference, calib.alpha, calib.gain)

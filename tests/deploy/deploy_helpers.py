@@ -15,6 +15,7 @@ from lerobot.utils.feature_utils import (
     dataset_to_policy_features,
     hw_to_dataset_features,
 )
+from tiny_act import TINY_ACT, TINY_CHUNK
 
 from lerobot_lvtg.constants import TACTILE_LEFT, TACTILE_RIGHT
 from lerobot_lvtg.datasets.tactile_calibration import save_dataset_calibrations
@@ -26,21 +27,7 @@ from lerobot_lvtg.sim.lvtg_sim_robot import ACTION_KEYS
 IMAGE_SIZE = 32  # the sim's front camera; tactile frames are the sim's rectified 48x64
 RECTIFIED_HW = (48, 64)
 RAW_HW = (96, 128)
-CHUNK = 5
-TINY = {
-    "device": "cpu",
-    "push_to_hub": False,
-    "pretrained_backbone_weights": None,
-    "dim_model": 32,
-    "n_heads": 2,
-    "dim_feedforward": 64,
-    "n_encoder_layers": 1,
-    "n_decoder_layers": 1,
-    "n_vae_encoder_layers": 1,
-    "latent_dim": 8,
-    "chunk_size": CHUNK,
-    "n_action_steps": CHUNK,
-}
+CHUNK = TINY_CHUNK
 
 
 def sim_dataset_features(tactile_hw: tuple[int, int] = RECTIFIED_HW) -> dict[str, dict]:
@@ -107,7 +94,7 @@ def save_checkpoint(
     tactile_hw = RAW_HW if representation == "raw" else RECTIFIED_HW
     features = dataset_to_policy_features(sim_dataset_features(tactile_hw))
     extra = {"tactile_encoder_path": str(encoder_path)} if tactile_mode == "pretrained" else {}
-    cfg = ACTLVTGConfig(**TINY, tactile_mode=tactile_mode, **extra)
+    cfg = ACTLVTGConfig(**TINY_ACT, tactile_mode=tactile_mode, **extra)
     cfg.output_features = {k: ft for k, ft in features.items() if ft.type is FeatureType.ACTION}
     cfg.input_features = {k: ft for k, ft in features.items() if ft.type is not FeatureType.ACTION}
     root = path.parent / f"{path.name}_dataset"

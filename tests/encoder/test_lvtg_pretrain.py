@@ -79,7 +79,7 @@ def test_tactile_input_is_the_enhanced_image(synthetic_dataset):
         frame = np.rint(row[key].permute(1, 2, 0).numpy() * 255).astype(np.uint8)
         expected = TactileEnhancer(cal.reference, cal.alpha, cal.gain)(frame)
         np.testing.assert_allclose(out[key][0].permute(1, 2, 0).numpy() * 255, expected, atol=1.0)
-    as_stored = make_tactile_input(synthetic_dataset.root, [LEFT], "as_stored")
+    as_stored = make_tactile_input(synthetic_dataset.root, [LEFT], "never")
     assert as_stored.representation == "as_stored" and torch.equal(
         as_stored({LEFT: row[LEFT]})[LEFT], row[LEFT]
     )

@@ -7,6 +7,7 @@ from lerobot.configs import FeatureType
 from lerobot.policies.act.configuration_act import ACTConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 from lerobot.utils.feature_utils import dataset_to_policy_features
+from tiny_act import TINY_ACT
 
 from lerobot_lvtg.datasets.synthetic import (
     FRONT_KEY,
@@ -17,20 +18,6 @@ from lerobot_lvtg.datasets.synthetic import (
 )
 from lerobot_lvtg.policies.act_lvtg.configuration_act_lvtg import ACTLVTGConfig
 
-TINY = {
-    "device": "cpu",
-    "push_to_hub": False,
-    "pretrained_backbone_weights": None,
-    "dim_model": 32,
-    "n_heads": 2,
-    "dim_feedforward": 64,
-    "n_encoder_layers": 1,
-    "n_decoder_layers": 1,
-    "n_vae_encoder_layers": 1,
-    "latent_dim": 8,
-    "chunk_size": 5,
-    "n_action_steps": 5,
-}
 TACTILE_KEYS = [TACTILE_LEFT_KEY, TACTILE_RIGHT_KEY]
 
 
@@ -46,11 +33,11 @@ def with_features(cfg, features):
 
 
 def tiny_lvtg_config(features=None, **overrides) -> ACTLVTGConfig:
-    return with_features(ACTLVTGConfig(**{**TINY, **overrides}), features or policy_features())
+    return with_features(ACTLVTGConfig(**{**TINY_ACT, **overrides}), features or policy_features())
 
 
 def tiny_act_config(features) -> ACTConfig:
-    return with_features(ACTConfig(**TINY), features)
+    return with_features(ACTConfig(**TINY_ACT), features)
 
 
 def random_batch(batch_size: int = 3, chunk: int = 5, seed: int = 0, spec: SyntheticLVTGSpec | None = None):

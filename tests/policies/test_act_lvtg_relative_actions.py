@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 import torch
-from act_lvtg_helpers import TINY
 from lerobot.configs.types import NormalizationMode
 from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 from lerobot.policies.factory import make_policy, make_pre_post_processors
 from lerobot.utils.constants import ACTION, OBS_STATE
+from tiny_act import TINY_ACT
 
 from lerobot_lvtg.datasets.synthetic import JOINT_NAMES
 from lerobot_lvtg.policies.act_lvtg.configuration_act_lvtg import ACTLVTGConfig
@@ -77,7 +77,7 @@ def test_codec_encodes_offsets_from_the_chunk_start_and_inverts(mode):
 
 def _relative_policy(synthetic_dataset, **overrides):
     meta = LeRobotDatasetMetadata(synthetic_dataset.repo_id, root=synthetic_dataset.root)
-    cfg = ACTLVTGConfig(**{**TINY, "chunk_size": 4, "n_action_steps": 4, **overrides})
+    cfg = ACTLVTGConfig(**{**TINY_ACT, "chunk_size": 4, "n_action_steps": 4, **overrides})
     cfg.relative_action_joints = ["gripper"]
     policy = make_policy(cfg, ds_meta=meta)
     pre, post = make_pre_post_processors(cfg, dataset_stats=meta.stats)

@@ -20,22 +20,20 @@ def test_demo_runs_and_reports(tmp_path, monkeypatch, capsys):
         "--held_out_episodes=1",
         "--policy_steps=2",
         "--policy_batch_size=4",
-        "--variants=[vision]",
+        "--variants=[none]",
     ]
     monkeypatch.setattr(sys, "argv", argv)
     results = lvtg_demo.demo()
     printed = capsys.readouterr().out
     assert "synthetic" in printed and "ACT (vision-only)" in printed
     saved = json.loads((out / "demo_results.json").read_text())
-    vision = saved["policies"]["vision"]
-    assert vision == results["policies"]["vision"]
+    vision = saved["policies"]["none"]
+    assert vision == results["policies"]["none"]
     assert all(math.isfinite(vision[k]) for k in ("l1_loss", "action_mae", "train_l1_loss"))
     assert vision["action_mae_touch_shuffled"] is None  # no touch to shuffle
-    assert (
-        out / "policy_vision" / "checkpoints" / "last" / "pretrained_model" / "model.safetensors"
-    ).is_file()
+    assert (out / "policy_none" / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()
     # The stage logs are kept; a folder that is not a previous demo run is never deleted.
-    assert "lerobot_train_vision.log" in {p.name for p in (out / "logs").iterdir()}
+    assert "lerobot_train_none.log" in {p.name for p in (out / "logs").iterdir()}
     other = tmp_path / "not_a_demo"
     other.mkdir()
     monkeypatch.setattr(sys, "argv", ["lvtg-demo", f"--output_dir={other}"])
@@ -57,7 +55,7 @@ def test_demo_sim_prints_the_papers_table(tmp_path, monkeypatch, capsys):
         "--sim_eval_episodes=2",
         "--sim_blind_tune_episodes=1",
         "--policy_batch_size=4",
-        "--variants=[vision]",
+        "--variants=[none]",
         "--sim_heldout_demos=1",
     ]
     monkeypatch.setattr(sys, "argv", argv)

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from lerobot_lvtg.scripts.lvtg_sim_eval import wilson_interval
 from lerobot_lvtg.sim.env import LVTGSimEnv
+from lerobot_lvtg.sim.metrics import wilson_interval
 from lerobot_lvtg.sim.rollout import run_episode, run_episodes
 
 SEEDS = range(2_000_000, 2_000_006)

@@ -19,10 +19,10 @@ from lerobot_lvtg.datasets.synthetic import (
     tactile_reference,
 )
 from lerobot_lvtg.datasets.tactile_calibration import load_dataset_calibrations, load_dataset_representations
+from lerobot_lvtg.datasets.tactile_enhancement import resolve_tactile_enhancement
 from lerobot_lvtg.scripts import lvtg_convert_dataset
 from lerobot_lvtg.tactile.calibration import CalibrationError
 from lerobot_lvtg.tactile.enhance import TactileEnhancer
-from lerobot_lvtg.tactile.processor_tactile import TactileEnhanceStep
 
 SPEC = SyntheticLVTGSpec(num_episodes=2, episode_length=12, seed=3)
 
@@ -99,7 +99,7 @@ def test_cli_converts_losslessly_and_copies_the_rest(source, tmp_path, monkeypat
 def test_converted_equals_processor_step_output(source, tmp_path):
     """Offline conversion and the online processor step give the same images."""
     out = convert_dataset(source, tmp_path / "enh", show_progress=False)
-    step = TactileEnhanceStep.from_dataset(source)
+    step = resolve_tactile_enhancement(source, [TACTILE_LEFT_KEY], "always").step()
     original = LeRobotDataset("local/src", root=source)[5]
     converted = LeRobotDataset("local/enh", root=out)[5]
     online = step.enhance_tensor(TACTILE_LEFT_KEY, original[TACTILE_LEFT_KEY][None])[0]
@@ -110,8 +110,10 @@ def test_refuses_double_enhancement_and_bad_inputs(source, tmp_path):
     out = convert_dataset(source, tmp_path / "once", show_progress=False)
     with pytest.raises(CalibrationError, match="already enhanced"):
         convert_dataset(out, tmp_path / "twice", show_progress=False)
-    with pytest.raises(CalibrationError, match="already enhanced"):
-        TactileEnhanceStep.from_dataset(out)
+    # The policy and the encoder read converted frames as they are: never enhanced a second time.
+    again = resolve_tactile_enhancement(out, [TACTILE_LEFT_KEY], "always")
+    assert again.step() is None and again.already_enhanced == [TACTILE_LEFT_KEY]
+    assert again.representation == "enhanced"
     with pytest.raises(FileExistsError):
         convert_dataset(source, out, show_progress=False)
     with pytest.raises(CalibrationError, match="image_size"):

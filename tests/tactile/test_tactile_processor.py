@@ -184,10 +184,12 @@ def test_unbatched_and_uint8_inputs(two_fingers):
     assert torch.equal(batched, as_uint8)
 
 
-def test_from_dataset_uses_stored_calibrations(synthetic_dataset, synthetic_spec):
-    from lerobot_lvtg.datasets.synthetic import TACTILE_LEFT_KEY, tactile_reference
+def test_step_from_the_dataset_uses_stored_calibrations(synthetic_dataset, synthetic_spec):
+    from lerobot_lvtg.datasets.synthetic import TACTILE_LEFT_KEY, TACTILE_RIGHT_KEY, tactile_reference
+    from lerobot_lvtg.datasets.tactile_enhancement import resolve_tactile_enhancement
 
-    step = TactileEnhanceStep.from_dataset(synthetic_dataset.root)
+    keys = [TACTILE_LEFT_KEY, TACTILE_RIGHT_KEY]
+    step = resolve_tactile_enhancement(synthetic_dataset.root, keys, "auto").step()
     assert set(step.calibrations) == {TACTILE_LEFT_KEY, "observation.images.tactile_right"}
     ref = tactile_reference(synthetic_spec, 0)
     out = step.enhance_tensor(TACTILE_LEFT_KEY, _to_tensor(ref[None]))

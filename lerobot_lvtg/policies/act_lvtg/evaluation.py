@@ -3,7 +3,7 @@
 Closed-loop success needs a policy good enough to finish a task; before that, the held-out action error
 already tells whether a variant reads touch: its error per action dimension, and the same error with the
 tactile tokens shuffled across the batch (`tactile_diagnostic="shuffle"`: right-looking touch from another
-frame). Used by `lvtg-demo` and by the sim protocol (`lerobot_lvtg.sim.protocol`).
+frame). Used by `lvtg-demo` and by the sim protocol (`lerobot_lvtg.benchmark.sim_protocol`).
 """
 
 from pathlib import Path

@@ -34,6 +34,7 @@ from lerobot.processor import PolicyAction, PolicyProcessorPipeline
 from lerobot.processor.factory import make_default_policy_processor_steps, make_policy_processor_pipelines
 from lerobot.utils.constants import OBS_STATE
 
+from lerobot_lvtg.constants import camera_name
 from lerobot_lvtg.policies.act_lvtg.configuration_act_lvtg import ACTLVTGConfig
 from lerobot_lvtg.policies.act_lvtg.steps_act_lvtg import KeepRawInputsStep
 
@@ -54,57 +55,34 @@ def make_tactile_enhance_step(config: ACTLVTGConfig, dataset_meta: Any | None = 
             (the message names the keys without one).
     """
     tactile_keys = list(config.tactile_features)
-    if config.tactile_mode == "none" or config.tactile_enhance == "never" or not tactile_keys:
+    if config.tactile_mode == "none" or not tactile_keys:
         return None
     # A pretrained encoder fixes the representation it was trained on ("enhanced" or "as_stored").
     encoder_cfg = config.tactile_encoder_config if config.tactile_mode == "pretrained" else None
     representation = (encoder_cfg or {}).get("tactile_representation")
+    mode = config.tactile_enhance
     if representation == "as_stored":
-        return None
-    required = config.tactile_enhance == "always" or representation == "enhanced"
-    from lerobot_lvtg.datasets.tactile_calibration import (
-        load_dataset_calibrations,
-        load_dataset_representations,
-    )
-    from lerobot_lvtg.tactile.processor_tactile import TactileEnhanceStep
+        mode = "never"
+    elif representation == "enhanced" and mode != "never":
+        mode = "always"
+    from lerobot_lvtg.datasets.tactile_enhancement import resolve_tactile_enhancement
 
     root = _calibration_root(config, dataset_meta)
-    calibrations = load_dataset_calibrations(root) if root is not None else {}
-    representations = load_dataset_representations(root) if root is not None else {}
-    # Frames that `lvtg-convert-dataset` stored already enhanced must not be enhanced a second time.
-    tactile_keys = [k for k in tactile_keys if representations.get(k.rsplit(".", 1)[-1]) != "enhanced"]
-    if not tactile_keys:
-        return None
-    by_key = {
-        key: calibrations[camera]
-        for key in tactile_keys
-        if (camera := key.rsplit(".", 1)[-1]) in calibrations
-    }
-    missing = [key for key in tactile_keys if key not in by_key]
-    if not by_key and not required:
-        return None
-    if missing:
-        why = " (the pretrained encoder was trained on enhanced frames)" if representation else ""
-        raise ValueError(
-            f"No LVTG calibration for tactile key(s) {missing} under {root}/meta/lvtg_calibration "
-            f"(found: {sorted(calibrations)}){why}. Calibrate them (lvtg-calibrate), set "
-            "`tactile_calibration_root`, or set `tactile_enhance='never'` if the frames are already enhanced."
-        )
+    try:
+        resolved = resolve_tactile_enhancement(root, tactile_keys, mode)
+    except ValueError as e:
+        if representation == "enhanced":
+            raise ValueError(f"{e} (the pretrained encoder was trained on enhanced frames)") from e
+        raise
     for key, expected in ((encoder_cfg or {}).get("tactile_calibration_hashes") or {}).items():
-        if key in by_key and by_key[key].content_hash() != expected:
+        actual = resolved.hashes.get(key)
+        if actual is not None and actual != expected:
             raise ValueError(
                 f"The calibration of tactile key {key!r} differs from the one the pretrained encoder was "
-                f"trained with (content hash {by_key[key].content_hash()[:12]} != {expected[:12]}): the "
-                "enhanced frames would not match the encoder's."
+                f"trained with (content hash {actual[:12]} != {expected[:12]}): the enhanced frames would not "
+                "match the encoder's."
             )
-    # Raw frames (stored before undistortion and ROI) are rectified by the same step.
-    stored = {representations.get(key.rsplit(".", 1)[-1], "rectified") for key in by_key}
-    if len(stored) > 1:
-        raise ValueError(
-            f"Tactile keys {sorted(by_key)} are stored in mixed representations {sorted(stored)} under "
-            f"{root}/meta/lvtg_calibration; convert them to one (lvtg-convert-dataset) before training."
-        )
-    return TactileEnhanceStep.from_calibrations(by_key, rectify=stored == {"raw"})
+    return resolved.step()
 
 
 def make_tactile_frame_check_step(config: ACTLVTGConfig, dataset_meta: Any | None = None):
@@ -130,7 +108,7 @@ def make_tactile_frame_check_step(config: ACTLVTGConfig, dataset_meta: Any | Non
             calibrations = load_dataset_calibrations(root)
     representations, sizes = {}, {}
     for key in tactile:
-        camera = key.rsplit(".", 1)[-1]
+        camera = camera_name(key)
         if camera in calibrations:
             cal = calibrations[camera]
             sizes[key] = {"image_size": list(cal.image_size), "roi_size": list(cal.roi_size)}

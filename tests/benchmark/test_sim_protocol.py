@@ -8,7 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from lerobot_lvtg.sim.protocol import ProtocolBudget, execution_args, pooled_completion, run_command
+from lerobot_lvtg.benchmark.sim_protocol import ProtocolBudget, execution_args, pooled_completion
+from lerobot_lvtg.utils.commands import run_command
 
 
 def test_execution_modes_become_lvtg_sim_eval_overrides():
@@ -56,8 +57,8 @@ def test_pooled_completion_sums_episodes_before_the_interval():
 def _fake_pipeline(monkeypatch, calls: list, both_training: threading.Barrier | None):
     """Stand-ins for the protocol's commands: each writes the output the next stage reads, and is recorded
     with its thread cap; with `both_training`, two trainings must run at the same time to get past it."""
+    import lerobot_lvtg.benchmark.sim_protocol as protocol
     import lerobot_lvtg.policies.act_lvtg.evaluation as evaluation
-    import lerobot_lvtg.sim.protocol as protocol
 
     def fake_run_command(cmd, log, reuse=None, threads=None):
         args = dict(a.removeprefix("--").split("=", 1) for a in cmd if a.startswith("--") and "=" in a)
@@ -84,7 +85,7 @@ def _fake_pipeline(monkeypatch, calls: list, both_training: threading.Barrier | 
 
 @pytest.mark.parametrize("jobs", [1, 2])
 def test_variants_run_concurrently_with_jobs_and_give_the_same_results(tmp_path, monkeypatch, jobs):
-    from lerobot_lvtg.sim.protocol import run_task_seed
+    from lerobot_lvtg.benchmark.sim_protocol import run_task_seed
 
     budget = ProtocolBudget(
         demos=2, heldout_demos=1, train_steps=4, curve_points=2, eval_episodes=2, curve_episodes=1,

@@ -25,7 +25,6 @@ Used by `benchmarks/bench_sim_protocol.py` (presets "smoke", "small", "cpu", "gp
 import json
 import math
 import os
-import subprocess
 import sys
 import threading
 import time
@@ -37,13 +36,15 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_lvtg.sim.constants import SIM_TASKS
+from lerobot_lvtg.sim.metrics import wilson_interval
+from lerobot_lvtg.utils.commands import last_pretrained_model, run_command
 from lerobot_lvtg.utils.io import write_json_atomic
 
 TASKS = SIM_TASKS
 VARIANTS = ("none", "raw", "pretrained")
-# Variants beyond the paper's three (off by default): the pretrained encoder's tactile feature-map cells as
-# extra tokens, to measure whether a richer view of the frozen encoder makes the policy read touch.
-EXTRA_VARIANTS = ("pretrained_feature_map",)
+# Variants beyond the paper's three (off by default), to measure what makes the pretrained policy read touch:
+# the encoder's tactile feature-map cells as extra tokens, or its tactile tower fine-tuned with the policy.
+EXTRA_VARIANTS = ("pretrained_feature_map", "pretrained_finetune")
 VARIANT_ARGS = {
     "none": ["--policy.tactile_mode=none"],
     "raw": ["--policy.tactile_mode=raw"],
@@ -53,6 +54,7 @@ VARIANT_ARGS = {
         "--policy.tactile_mode=pretrained", "--policy.tactile_cache_features=true",
         "--policy.tactile_tokens=feature_map",
     ],
+    "pretrained_finetune": ["--policy.tactile_mode=pretrained", "--policy.tactile_encoder_finetune=true"],
 }  # fmt: skip
 BASELINES = ("expert", "blind")
 CONTROLLER_NAMES = {
@@ -60,6 +62,7 @@ CONTROLLER_NAMES = {
     "raw": "+ tactile",
     "pretrained": "+ pretraining",
     "pretrained_feature_map": "+ pretraining, feature-map tokens",
+    "pretrained_finetune": "+ pretraining, f_t fine-tuned",
     "expert": "expert (touch)",
     "blind": "best blind constant",
 }
@@ -205,29 +208,6 @@ def execution_args(mode: str) -> list[str]:
     raise ValueError(f"execution mode must be 'ensemble:<coeff>' or 'steps:<n>' (n >= 1); got {mode!r}.")
 
 
-def run_command(cmd: list[str], log: Path, reuse: Path | None = None, threads: int | None = None) -> float:
-    """Run one pipeline command, appending its output to `log`; returns its wall time (s).
-
-    With `reuse`, an existing output path: the command is not run (logged), and 0.0 is returned. `threads`
-    caps the command's torch/OpenMP threads (None: the library defaults, one per core).
-    """
-    if reuse is not None and reuse.exists():
-        with open(log, "a") as f:
-            f.write(f"$ (reusing {reuse}) " + " ".join(cmd) + "\n")
-        return 0.0
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled"}
-    if threads is not None:
-        env.update(OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
-    t0 = time.perf_counter()
-    with open(log, "a") as f:  # O_APPEND: commands running at the same time share the log safely
-        f.write("$ " + " ".join(cmd) + "\n")
-        f.flush()
-        out = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=env)
-    if out.returncode != 0:
-        raise RuntimeError(f"command failed (rc={out.returncode}), see {log}: {' '.join(cmd)}")
-    return time.perf_counter() - t0
-
-
 def _py(module: str) -> list[str]:
     return [sys.executable, "-m", module]
 
@@ -265,7 +245,7 @@ def run_task_seed(
         "timings_s": {stage: s}}.
     """
     from lerobot.common.train_utils import get_step_checkpoint_dir
-    from lerobot.utils.constants import CHECKPOINTS_DIR, LAST_CHECKPOINT_LINK, PRETRAINED_MODEL_DIR
+    from lerobot.utils.constants import PRETRAINED_MODEL_DIR
 
     from lerobot_lvtg.policies.act_lvtg.evaluation import evaluate_policy_offline
 
@@ -301,8 +281,8 @@ def run_task_seed(
             # f_v is frozen: computing its features once per frame is exact without RGB augmentation.
             "--cache_visual_features=true", "--augmentation.visual=false",
             "--wandb.enable=false", "--progress_bar=false", f"--seed={seed}",
-        ], log, reuse=reused(enc_dir / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK / PRETRAINED_MODEL_DIR))  # fmt: skip
-        encoder = enc_dir / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK / PRETRAINED_MODEL_DIR
+        ], log, reuse=reused(last_pretrained_model(enc_dir)))  # fmt: skip
+        encoder = last_pretrained_model(enc_dir)
     every = budget.train_steps // budget.curve_points
     threads = max(1, (os.cpu_count() or 1) // budget.jobs) if budget.jobs > 1 else None
     offline_lock = threading.Lock()
@@ -432,7 +412,6 @@ def completion_cell(pooled: dict) -> str:
 
 def pooled_completion(rows: list[dict]) -> dict:
     """Completion over every episode of `rows` (lvtg-sim-eval metrics), with its Wilson 95 % interval."""
-    from lerobot_lvtg.scripts.lvtg_sim_eval import wilson_interval
 
     n = sum(int(r["episodes"]) for r in rows)
     successes = sum(round(float(r["completion_rate"]) * int(r["episodes"])) for r in rows)
