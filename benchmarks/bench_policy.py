@@ -8,7 +8,10 @@ configuration round-robin in one process, so load from other processes hits all 
 
 Targets: `pretrained` <= 1.3x the step time of `act` with the same number of image streams (the
 encoder is frozen: no backward through it), and `pretrained` with the feature cache
-(`tactile_cache_features`, steady state once every frame was seen) <= 1.0x vision-only `act`.
+(`tactile_cache_features`, steady state once every frame was seen) <= 1.0x vision-only `act`. At
+inference, a reactive policy runs `select_action` every control step: every mode under 40 ms (25 fps), and
+`pretrained` within 1.3x of `act` with the same image streams; the frozen encoder runs with its batch norms
+folded, against the unfolded encoder in the same run.
 
 Usage:
 
@@ -38,6 +41,12 @@ CASES = {
     "act_lvtg raw": {"policy": "act_lvtg", "tactile_mode": "raw"},
     "act_lvtg pretrained": {"policy": "act_lvtg", "tactile_mode": "pretrained"},
     "act_lvtg pretrained + cache": {"policy": "act_lvtg", "tactile_mode": "pretrained", "cache": True},
+    # Baseline of the batch-norm folding: the frozen encoder run as stored.
+    "act_lvtg pretrained, unfolded encoder": {
+        "policy": "act_lvtg",
+        "tactile_mode": "pretrained",
+        "unfolded": True,
+    },
 }
 
 
@@ -114,6 +123,9 @@ def build_case(name: str, args):
         cls = ACTLVTGPolicy
     cfg.input_features, cfg.output_features = features, outputs
     policy = cls(cfg).to(device)
+    if case.get("unfolded"):  # bypass `FrozenEncoderTokens.inference_encoder`'s folded copy
+        branch = policy.model.tactile_branch
+        branch.inference_encoder = lambda: branch.encoder
     batch = _make_batch(features, args, torch, device)
     if case.get("tactile_mode") == "pretrained":
         for key in ("observation.images.front", "observation.state"):
@@ -285,10 +297,25 @@ def main() -> None:
             f"{r['peak_memory_mb']:>9.0f}{r['trainable_params_m']:>9.2f}"
         )
     pre, cached = results["act_lvtg pretrained"], results["act_lvtg pretrained + cache"]
+    unfolded = results["act_lvtg pretrained, unfolded encoder"]
+    same_latency = results["act (RGB + tactile as cameras)"]["select_action_s_median"]
+    latency = {name: r["select_action_s_median"] for name, r in results.items()}
+    print(
+        f"select_action: pretrained {pre['select_action_s_median'] * 1e3:.1f} ms, unfolded encoder "
+        f"{unfolded['select_action_s_median'] * 1e3:.1f} ms (x{unfolded['select_action_s_median'] / pre['select_action_s_median']:.2f}), "
+        f"act with the same streams {same_latency * 1e3:.1f} ms"
+    )
     targets = {
         "pretrained <= 1.3x act with the same image streams (medians)": pre["step_vs_act_same_streams_median"]
         <= 1.3,
         "pretrained + cache <= 1.0x vision-only act (medians)": cached["step_vs_act_rgb_median"] <= 1.0,
+        "select_action < 40 ms in every act_lvtg mode (medians)": all(
+            v < 0.040 for name, v in latency.items() if name.startswith("act_lvtg") and "unfolded" not in name
+        ),
+        "pretrained select_action <= 1.3x act with the same image streams (medians)": pre[
+            "select_action_s_median"
+        ]
+        <= 1.3 * same_latency,
     }
     for target, ok in targets.items():
         print(f"target {target}: {'met' if ok else 'NOT met'}")

@@ -74,6 +74,8 @@ class DemoConfig:
         sim_train_steps: `lerobot-train` steps of each policy variant (sim).
         sim_eval_episodes: `lvtg-sim-eval` episodes of every controller, the same seeds for all (sim).
         sim_blind_tune_episodes: Episodes per candidate constant when tuning the touch-blind baseline (sim).
+        sim_jobs: Variants trained at the same time, each with cpu_count // sim_jobs threads (sim); on 2
+            cores two single-threaded trainings make more steps per second together than one two-threaded.
         num_episodes: Episodes of the synthetic dataset.
         episode_length: Frames per episode.
         held_out_episodes: Last episodes kept out of pretraining and policy training, for evaluation.
@@ -100,6 +102,7 @@ class DemoConfig:
     sim_train_steps: int = 200
     sim_eval_episodes: int = 10
     sim_blind_tune_episodes: int = 10
+    sim_jobs: int = 2
     num_episodes: int = 10
     episode_length: int = 40
     held_out_episodes: int = 2
@@ -213,6 +216,7 @@ def _sim_budget(cfg: DemoConfig):
         variants=list(cfg.variants),
         batch_size=cfg.policy_batch_size,
         blind_tune_episodes=cfg.sim_blind_tune_episodes,
+        jobs=cfg.sim_jobs,
     )
 
 

@@ -141,7 +141,7 @@ def test_video_file_source_loops(source):
     assert any(b < a for a, b in zip(indices, indices[1:], strict=False))
 
 
-# LeRobot's read loop ends by raising in its thread (camera_opencv.py L489): expected here.
+# LeRobot's read loop ends by raising in its thread (`OpenCVCamera._read_loop`): expected here.
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
 def test_end_of_file_without_loop_stops_the_stream(source):
     camera = LVTGCamera(_config(source, loop=False, fps=60, drift_threshold=None))
@@ -499,7 +499,7 @@ def test_push_source_connection_errors_name_the_channel(source):
             first.disconnect()
 
 
-# LeRobot's read loop ends by raising in its thread (camera_opencv.py L489): expected here.
+# LeRobot's read loop ends by raising in its thread (`OpenCVCamera._read_loop`): expected here.
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
 def test_push_source_without_frames_times_out_into_lerobots_failure_path(source, caplog):
     camera = LVTGCamera(_config(source, index_or_path="push://test/silent", drift_threshold=None))

@@ -1,9 +1,9 @@
 """A trained `act_lvtg` policy driving the `lvtg_sim` robot through stock `lerobot-rollout`, as users type it.
 
 Stock LeRobot 0.6.1's `lerobot-record` no longer runs policies (`RecordConfig.__post_init__` requires a
-teleop and `--policy.path` is an unknown argument, lerobot_record.py L192-198); its policy-driven
+teleop and `--policy.path` is an unknown argument); its policy-driven
 counterpart is `lerobot-rollout --strategy.type=episodic` ("mirrors the behavior of lerobot-record",
-rollout/strategies/episodic.py L15). Both runs are checked against independent expectations: LeRobot's own
+the docstring of `lerobot.rollout.strategies.episodic`). Both runs are checked against independent expectations: LeRobot's own
 `predict_action` with the checkpoint's pipelines on the recorded frames, and `LVTGSimEnv` replayed
 in-process for the same seeds.
 
@@ -47,7 +47,7 @@ CAMERAS = ("front", TACTILE_LEFT, TACTILE_RIGHT)
 BIN = Path(sys.executable).parent
 ROBOT_ARGS = ["--robot.type=lvtg_sim", f"--robot.task={TASK}", f"--robot.image_size={IMAGE_SIZE}"]
 # The sim runs at 25 Hz (`--fps` defaults to 30); no sounds; no 3 s glide back to the start pose, which
-# would step the sim (rollout/strategies/core.py L119-157).
+# would step the sim (`RolloutStrategy._teardown_hardware`).
 RUNTIME_ARGS = ["--fps=25", "--play_sounds=false", "--return_to_initial_position=false"]
 
 
@@ -119,8 +119,8 @@ def checkpoint(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def policy(checkpoint):
-    """The checkpoint loaded in this process the way `lerobot-rollout` loads it (rollout/context.py L201-211,
-    L466-475): LeRobot's factory and the pipelines saved next to the weights."""
+    """The checkpoint loaded in this process the way `lerobot-rollout` loads it (`lerobot.rollout.context`'s
+    `_load_pretrained_policy` and `build_rollout_context`): LeRobot's factory and the pipelines saved next to the weights."""
     cfg = PreTrainedConfig.from_pretrained(checkpoint)
     cfg.pretrained_path = checkpoint
     model = get_policy_class(cfg.type).from_pretrained(checkpoint, config=cfg).eval()
@@ -238,8 +238,7 @@ def test_rollout_base_runs_sim_episodes_the_policy_drives(checkpoint, policy, tm
     assert logged, out.stderr[-3000:]
     assert [e["seed"] for e in logged] == list(range(seed, seed + len(logged)))
 
-    # Replayed in-process as the base strategy runs it: the policy reset once (rollout/strategies/core.py
-    # L55-70), then in closed loop on `LVTGSimEnv` across episodes, the next seed starting as one ends.
+    # Replayed in-process as the base strategy runs it: the policy reset once (`RolloutStrategy._init_engine`), then in closed loop on `LVTGSimEnv` across episodes, the next seed starting as one ends.
     # Episodes end where a chunk does, so this also checks that the robot starts the next episode at once:
     # each chunk after the first is computed on a new episode's first frame, not on the last frame of the
     # previous episode.
