@@ -8,7 +8,7 @@ from lerobot.configs import parser
 from lerobot.configs.train import TrainPipelineConfig
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs" / "policy"
-VARIANTS = {"vision": "none", "raw": "raw", "pretrained": "pretrained"}
+VARIANTS = ("none", "raw", "pretrained")  # the file names follow `tactile_mode`
 
 
 @parser.wrap()
@@ -27,7 +27,7 @@ def _load(monkeypatch, name: str, *extra: str) -> TrainPipelineConfig:
 def test_paper_variant_has_the_papers_hyperparameters(monkeypatch, variant):
     cfg = _load(monkeypatch, f"act_lvtg_{variant}.json", "--policy.tactile_encoder_path=outputs/encoder")
     p = cfg.policy
-    assert p.type == "act_lvtg" and p.tactile_mode == VARIANTS[variant]
+    assert p.type == "act_lvtg" and p.tactile_mode == variant
     # Training-details table of the paper: H=48, hidden 512, lr 4e-5, wd 1e-4, batch 64, beta 10, 640x480.
     assert (p.chunk_size, p.n_action_steps, p.dim_model) == (48, 48, 512)
     assert (p.optimizer_lr, p.optimizer_lr_backbone, p.optimizer_weight_decay) == (4e-5, 4e-5, 1e-4)
@@ -40,7 +40,7 @@ def test_paper_variant_has_the_papers_hyperparameters(monkeypatch, variant):
 def test_cpu_profile_is_small_and_cli_overridable(monkeypatch, variant):
     cfg = _load(monkeypatch, f"act_lvtg_{variant}_cpu.json", "--steps=7", "--policy.tactile_encoder_path=enc")
     p = cfg.policy
-    assert p.tactile_mode == VARIANTS[variant] and p.device == "cpu"
+    assert p.tactile_mode == variant and p.device == "cpu"
     assert p.dim_model <= 64 and p.n_encoder_layers == 1 and cfg.num_workers == 0
     assert cfg.steps == 7  # the command line wins over the file
     # Reactive execution: a fresh chunk every control step, ensembled (ACT's temporal ensembling).
