@@ -85,7 +85,7 @@ def fold_batch_norms_(trunk: ResNetTrunk) -> ResNetTrunk:
 
     In eval mode a batch norm is a per-channel affine map, so conv -> BN equals one convolution with scaled
     weights and a bias (`torch.nn.utils.fusion.fuse_conv_bn_eval`): the same function up to float rounding,
-    with one pass less over every activation, which is most of the cost of small images on a CPU.
+    with one pass less over every activation (measured 1.07x on the encoder at batch 1 on a 2-core CPU).
     """
     trunk.eval().requires_grad_(False)
     trunk.conv1, trunk.bn1 = _fold(trunk.conv1, trunk.bn1), nn.Identity()

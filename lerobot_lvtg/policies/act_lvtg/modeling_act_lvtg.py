@@ -227,9 +227,10 @@ class FrozenEncoderTokens(nn.Module):
             self._folded = (self.encoder.folded_for_inference(), placement)
         return self._folded[0]
 
-    def _embed(self, batch: dict[str, Tensor]) -> Tensor:
-        """(B, 2, E): the frozen tactile and visual embeddings (t, v) of each sample."""
-        encoder = self.inference_encoder()
+    def _embed(self, batch: dict[str, Tensor], encoder: nn.Module | None = None) -> Tensor:
+        """(B, 2, E): the tactile and visual embeddings (t, v) of each sample, by `encoder` (default: the
+        folded inference copy)."""
+        encoder = encoder if encoder is not None else self.inference_encoder()
         tactile = {k: batch[k] for k in self.tactile_keys}
         state = batch[raw_input_key(OBS_STATE)]
         t = encoder.encode_tactile(tactile, state)
@@ -256,13 +257,10 @@ class FrozenEncoderTokens(nn.Module):
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
         """Tokens (T, B, D), positional embeddings (T, 1, D) and which are tactile (T,) bool."""
         training_tower = self.finetune and self.training
-        if training_tower:  # t with gradients to f_t and g_t; the weights change every step: no folding
-            tactile = {k: batch[k] for k in self.tactile_keys}
-            t = self.encoder.encode_tactile(tactile, batch[raw_input_key(OBS_STATE)])
-            v = self.encoder.encode_visual(batch[raw_input_key(self.visual_key)]) if self.use_visual else t
-            emb = torch.stack([t, v], dim=1)  # (B, 2, E)
-        else:
-            emb = self.embeddings(batch).detach()  # (B, 2, E)
+        # Fine-tuning: t with gradients to f_t and g_t from the unfolded tower (its weights change every step).
+        emb = (
+            self._embed(batch, self.encoder) if training_tower else self.embeddings(batch).detach()
+        )  # (B, 2, E)
         tokens = [self.tactile_proj(emb[:, 0])[None]]
         is_tactile = [True]
         if self.visual_proj is not None:
