@@ -44,8 +44,8 @@ PRESETS = {
     "small": {"demos": 20, "pretrain_steps": 200, "train_steps": 300, "eval_episodes": 20, "seeds": [0], "tasks": list(TASKS)},
     # Two variants at a time, one torch thread each: more training steps per second on 2 cores.
     "cpu": {"demos": 40, "pretrain_steps": 600, "train_steps": 3000, "eval_episodes": 50, "seeds": [0],
-            "tasks": ["fragile_grasp"], "curve_points": 3, "curve_episodes": 20,
-            "execution_modes": ["ensemble:-0.3", "steps:1"], "execution_variants": ["raw"], "jobs": 2},
+            "tasks": ["fragile_grasp"], "curve_points": 3, "curve_episodes": 10,
+            "execution_modes": ["ensemble:-0.3"], "execution_variants": ["raw"], "jobs": 2},
     # One task on one H100-class GPU in about 8 minutes (sim and rendering stay on the CPU cores): not yet run.
     "gpu": {"demos": 60, "pretrain_steps": 600, "train_steps": 4000, "eval_episodes": 50, "seeds": [0],
             "tasks": ["fragile_grasp"], "batch_size": 32, "pretrain_batch_size": 64, "device": "cuda",

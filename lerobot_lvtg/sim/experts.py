@@ -1,11 +1,12 @@
 """Scripted controllers for the sim tasks: a touch-reading expert and the best touch-blind strategy.
 
-The experts are privileged scripts (they know where the object is, as a good vision system would), but the
-*force* they regulate comes only from touch: the pad normal/shear forces and the sponge displacement, which
-are exactly what the simulated gel images encode (imprint darkness ~ sqrt(F), imprint drag ~ shear, the
-sponge edge moving up the gel). The touch-blind baselines get the same privileged positions, and even the
-true object width, but must commit to a fixed squeeze or pressing depth: `tune_blind` picks the best such
-constant over a grid on tuning seeds disjoint from the evaluation seeds.
+The experts are privileged scripts: they know where the object is to within a few millimetres, as a good
+vision system would, and correct the rest by touch. The *force* they regulate comes only from touch: the pad
+normal/shear forces and the sponge displacement, which are exactly what the simulated gel images encode
+(imprint darkness ~ sqrt(F), imprint drag ~ shear, the sponge edge moving up the gel). The touch-blind
+baselines get the exact object positions, and even the true object width, but must commit to a fixed squeeze
+or pressing depth: `tune_blind` picks the best such constant over a grid on tuning seeds disjoint from the
+evaluation seeds.
 """
 
 from __future__ import annotations
@@ -41,15 +42,29 @@ class Controller(abc.ABC):
 
 
 class _GraspLiftScript(Controller):
-    """Reach, descend, close, lift: the shared structure of the grasping tasks' controllers."""
+    """Reach, descend, close, lift: the shared structure of the grasping tasks' controllers.
+
+    `position_error` (m) makes the script's estimate of the object's y, the jaws' closing axis, wrong by up
+    to that much, drawn per episode, as any vision system's estimate is. `centre_by_touch` then re-centres the
+    hand on the object while closing: the pad that presses harder is the one nearer the object, so the hand
+    moves toward it (as a compliant wrist would). Without it, the nearer pad pushes the object along the
+    table while the far one closes in, and the pushing force adds to the squeeze: an off-centre grasp
+    crushes a fragile box before the far pad has a hold.
+    """
 
     lift_height = 0.1
     lift_steps = 30
+    position_error = 0.0
+    centre_by_touch = False
+    CENTRE_GAIN = 0.0003  # m of hand motion per N of left-right pad force difference, per step
+    CENTRE_STEP = 0.0004  # m per step at most
 
     def reset(self):
         self.grip = OPEN
         self.lift_start: int | None = None
         self.contact_grip: float | None = None
+        self.y_error = float(self.rng.uniform(-self.position_error, self.position_error))
+        self.y_shift = 0.0
 
     @abc.abstractmethod
     def close_step(self, normal: np.ndarray) -> bool:
@@ -60,21 +75,26 @@ class _GraspLiftScript(Controller):
         t = task.state.step
         prm = task.params
         gz = task.grasp_height()
+        y = prm["y"] + self.y_error
         if t < REACH_STEPS:
             f = (t + 1) / REACH_STEPS
-            return np.array([prm["x"] * f, prm["y"] * f, 0.0, OPEN], np.float32)
+            return np.array([prm["x"] * f, y * f, 0.0, OPEN], np.float32)
         if t < REACH_STEPS + DESCEND_STEPS:
             f = (t - REACH_STEPS + 1) / DESCEND_STEPS
-            return np.array([prm["x"], prm["y"], gz * f, OPEN], np.float32)
+            return np.array([prm["x"], y, gz * f, OPEN], np.float32)
         normal = task.physics.pad_normal_forces()
         if self.lift_start is None:
+            if self.centre_by_touch:
+                # Pads: (left, right) = (+y, -y) side of the hand.
+                shift = self.CENTRE_GAIN * float(normal[0] - normal[1])
+                self.y_shift += float(np.clip(shift, -self.CENTRE_STEP, self.CENTRE_STEP))
             if self.close_step(normal):
                 self.lift_start = t
             z = gz
         else:
             self.hold_step(normal)
             z = gz + self.lift_height * min(1.0, (t - self.lift_start + 1) / self.lift_steps)
-        return np.array([prm["x"], prm["y"], z, self.grip], np.float32)
+        return np.array([prm["x"], y + self.y_shift, z, self.grip], np.float32)
 
     def approach(self) -> bool:
         """Close fast until SLOW_ZONE before the object face; True once inside the slow zone."""
@@ -89,7 +109,14 @@ class _GraspLiftScript(Controller):
 
 
 class FragileGraspExpert(_GraspLiftScript):
-    """Close slowly until the weaker pad feels f* ~ U[1.4, 1.9] N (between mg/2mu and F_break), then lift."""
+    """Close slowly until the weaker pad feels f* ~ U[1.4, 1.9] N (between mg/2mu and F_break), then lift.
+
+    Its estimate of the object's y is off by up to 3 mm (about a policy's error from a 96 px camera), and it
+    re-centres by touch, so its demonstrations show how an off-centre contact is corrected.
+    """
+
+    position_error = 0.003
+    centre_by_touch = True
 
     def reset(self):
         super().reset()

@@ -98,3 +98,33 @@ def test_run_episode_records_what_the_env_saw():
     assert frames["action"].shape == (result.steps, 4) and frames["agent_pos"].shape == (result.steps, 4)
     obs, _ = env.reset(seed=3)
     np.testing.assert_array_equal(frames["agent_pos"][0], obs["agent_pos"])
+
+
+@pytest.mark.parametrize("centre_by_touch", [True, False])
+def test_off_centre_grasp_is_saved_only_by_touch_centring(centre_by_touch):
+    """A 3 mm error in the expert's object y: the nearer pad pushes the box along the table and the pushing
+    adds to the squeeze. Re-centring by touch ends with the hand over the box (within 1 mm, read from the
+    physics) and the box lifted intact; without it the same stiff box breaks."""
+    from lerobot_lvtg.sim.rollout import make_controller
+
+    env = LVTGSimEnv("fragile_grasp", obs_type="agent_pos")
+    try:
+        env.reset(seed=0, options={"params": FRAGILE})
+        ctl = make_controller(env, "expert", 0)
+        ctl.reset()
+        ctl.y_error, ctl.centre_by_touch = 0.003, centre_by_touch
+        physics = env.sim_task.physics
+        offset_at_lift = None
+        while True:
+            _, _, terminated, truncated, info = env.step(ctl.act())
+            if ctl.lift_start is not None and offset_at_lift is None:
+                offset_at_lift = abs(physics.hand_pos()[1] - physics.object_pos()[1])
+            if terminated or truncated:
+                break
+    finally:
+        env.close()
+    if centre_by_touch:
+        assert info["is_success"] and info["damage_count"] == 0
+        assert offset_at_lift < 0.001
+    else:
+        assert info["failure"] == "damage"
