@@ -10,6 +10,7 @@ Examples:
     lvtg-sim-eval --env.task=wipe --controller=expert
     lvtg-sim-eval --env.task=wipe --controller=blind
     lvtg-sim-eval --env.task=pour --controller=expert --touch_refresh_steps=10   # how reactive must it be?
+    lvtg-sim-eval --env.task=fragile_grasp --expert_position_error=0.004 --expert_centre_by_touch=false
     lvtg-sim-eval --env.task=fragile_grasp --policy.path=outputs/train/act/checkpoints/last/pretrained_model \\
         --policy.device=cpu --output_path=eval_fragile.json
     ```
@@ -46,6 +47,10 @@ class SimEvalConfig:
     # Diagnostic of the expert: its touch readings refreshed only every N control steps (what a policy
     # running open-loop chunks of N actions sees); 1 = the plain expert.
     touch_refresh_steps: int = 1
+    # Diagnostics of the grasping experts: the error (m) of their estimate of the object's y (None: their
+    # own, 3 mm), and whether they re-centre by touch (None: they do). How precise must vision be?
+    expert_position_error: float | None = None
+    expert_centre_by_touch: bool | None = None
 
     def __post_init__(self):
         policy_path = parser.get_path_arg("policy")
@@ -63,10 +68,22 @@ class SimEvalConfig:
             raise ValueError(f"`n_episodes` must be positive, got {self.n_episodes}")
         if self.touch_refresh_steps < 1:
             raise ValueError(f"`touch_refresh_steps` must be >= 1, got {self.touch_refresh_steps}")
-        if self.touch_refresh_steps != 1 and self.controller != "expert":
-            raise ValueError(
-                f"`touch_refresh_steps` applies to `controller=expert` only, got controller={self.controller!r}"
-            )
+        for name in ("touch_refresh_steps", "expert_position_error", "expert_centre_by_touch"):
+            unset = getattr(self, name) == 1 if name == "touch_refresh_steps" else getattr(self, name) is None
+            if not unset and self.controller != "expert":
+                raise ValueError(
+                    f"`{name}` applies to `controller=expert` only, got controller={self.controller!r}"
+                )
+        if self.expert_position_error is not None or self.expert_centre_by_touch is not None:
+            from lerobot_lvtg.sim.experts import GRASP_EXPERT_TASKS
+
+            if self.env.task not in GRASP_EXPERT_TASKS:
+                raise ValueError(
+                    "`expert_position_error` and `expert_centre_by_touch` apply to the grasping tasks "
+                    f"{list(GRASP_EXPERT_TASKS)}; got env.task={self.env.task!r}"
+                )
+        if self.expert_position_error is not None and self.expert_position_error < 0:
+            raise ValueError(f"`expert_position_error` must be >= 0 m, got {self.expert_position_error}")
 
     @classmethod
     def __get_path_fields__(cls) -> list[str]:
@@ -129,11 +146,26 @@ def run(cfg: SimEvalConfig) -> dict:
         results = evaluate_policy(cfg, seeds)
         name = f"policy ({cfg.policy.type})"
     elif cfg.controller == "expert":
-        results = run_episodes(cfg.env.task, "expert", seeds, touch_refresh_steps=cfg.touch_refresh_steps)
-        name = "expert (touch)"
+        settings = {
+            k: v
+            for k, v in (
+                ("position_error", cfg.expert_position_error),
+                ("centre_by_touch", cfg.expert_centre_by_touch),
+            )
+            if v is not None
+        }
+        results = run_episodes(
+            cfg.env.task, "expert", seeds, touch_refresh_steps=cfg.touch_refresh_steps, **settings
+        )
+        details = [f"touch every {cfg.touch_refresh_steps}"] if cfg.touch_refresh_steps > 1 else []
         if cfg.touch_refresh_steps > 1:
-            name = f"expert (touch every {cfg.touch_refresh_steps})"
             extra["touch_refresh_steps"] = cfg.touch_refresh_steps
+        if "position_error" in settings:
+            details.append(f"y error {settings['position_error'] * 1000:.1f} mm")
+        if settings.get("centre_by_touch") is False:
+            details.append("no touch centring")
+        extra.update({f"expert_{k}": v for k, v in settings.items()})
+        name = f"expert ({', '.join(details) or 'touch'})"
     else:
         value = cfg.blind_value
         if value is None:

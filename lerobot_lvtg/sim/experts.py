@@ -242,6 +242,9 @@ EXPERTS: dict[str, type[Controller]] = {
     PourTask.name: PourExpert,
 }
 
+# Tasks whose expert takes `position_error` / `centre_by_touch` (the grasp-and-lift scripts).
+GRASP_EXPERT_TASKS = tuple(name for name, cls in EXPERTS.items() if issubclass(cls, _GraspLiftScript))
+
 
 @dataclass(frozen=True)
 class BlindStrategy:
@@ -303,10 +306,27 @@ class StaleTouch(Controller):
 
 
 def make_expert(
-    task: SimTask, rng: np.random.Generator | None = None, touch_refresh_steps: int = 1
+    task: SimTask,
+    rng: np.random.Generator | None = None,
+    touch_refresh_steps: int = 1,
+    *,
+    position_error: float | None = None,
+    centre_by_touch: bool | None = None,
 ) -> Controller:
-    """The task's expert; with `touch_refresh_steps` > 1, the `StaleTouch` diagnostic of it."""
+    """The task's expert; with `touch_refresh_steps` > 1, the `StaleTouch` diagnostic of it.
+
+    `position_error` (m) and `centre_by_touch` replace the grasping experts' own settings (see
+    `_GraspLiftScript`): how precise the object's position must be, and what touch re-centring saves.
+    """
     expert = EXPERTS[task.name](task, rng)
+    for name, value in (("position_error", position_error), ("centre_by_touch", centre_by_touch)):
+        if value is None:
+            continue
+        if not isinstance(expert, _GraspLiftScript):
+            raise ValueError(f"`{name}` applies to the grasping tasks' experts; {task.name!r}'s has none")
+        if name == "position_error" and not 0 <= value < OPEN:
+            raise ValueError(f"`position_error` must be in [0, {OPEN}) m, got {value}")
+        setattr(expert, name, type(getattr(expert, name))(value))
     return expert if touch_refresh_steps == 1 else StaleTouch(expert, touch_refresh_steps)
 
 

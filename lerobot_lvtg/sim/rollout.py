@@ -43,11 +43,17 @@ def make_controller(
     seed: int,
     blind_value: float | None = None,
     touch_refresh_steps: int = 1,
+    **expert_settings,
 ):
+    """A scripted controller for `env`'s task; `expert_settings` go to `make_expert`."""
     rng = np.random.default_rng([seed, 7])
     if controller == "expert":
-        return make_expert(env.sim_task, rng, touch_refresh_steps)
+        return make_expert(env.sim_task, rng, touch_refresh_steps, **expert_settings)
     if controller == "blind":
+        if expert_settings:
+            raise ValueError(
+                f"{sorted(expert_settings)} apply to the expert only, not to the blind controller"
+            )
         if blind_value is None:
             raise ValueError("the blind controller needs `blind_value` (see `tune_blind`)")
         return make_blind(env.sim_task, blind_value, rng)
@@ -55,16 +61,18 @@ def make_controller(
 
 
 def run_episode(env: LVTGSimEnv, controller: str, seed: int, blind_value: float | None = None,
-                record: bool = False, touch_refresh_steps: int = 1) -> tuple[EpisodeResult, dict | None]:  # fmt: skip
+                record: bool = False, touch_refresh_steps: int = 1,
+                **expert_settings) -> tuple[EpisodeResult, dict | None]:  # fmt: skip
     """Run one scripted episode; with `record`, also return the frames (observation before each action).
 
-    `touch_refresh_steps` > 1 runs the expert with stale touch (`lerobot_lvtg.sim.experts.StaleTouch`).
+    `touch_refresh_steps` > 1 runs the expert with stale touch (`lerobot_lvtg.sim.experts.StaleTouch`);
+    `expert_settings` (`position_error`, `centre_by_touch`) go to `make_expert`.
 
     Returns:
         The result, and (if `record`) `{"agent_pos": (T, 4), "action": (T, 4), "pixels": {cam: (T, H, W, 3)}}`.
     """
     obs, info = env.reset(seed=seed)
-    ctl = make_controller(env, controller, seed, blind_value, touch_refresh_steps)
+    ctl = make_controller(env, controller, seed, blind_value, touch_refresh_steps, **expert_settings)
     ctl.reset()
     states, actions, pixels = [], [], []
     while True:
@@ -86,15 +94,21 @@ def run_episode(env: LVTGSimEnv, controller: str, seed: int, blind_value: float 
 
 
 def run_episodes(
-    task: str, controller: str, seeds, blind_value: float | None = None, touch_refresh_steps: int = 1
+    task: str,
+    controller: str,
+    seeds,
+    blind_value: float | None = None,
+    touch_refresh_steps: int = 1,
+    **expert_settings,
 ) -> list[EpisodeResult]:
     """Outcomes of a controller over seeds, without rendering (state-only env: fast)."""
     env = LVTGSimEnv(task, obs_type="agent_pos")
     try:
-        return [
-            run_episode(env, controller, int(s), blind_value, touch_refresh_steps=touch_refresh_steps)[0]
+        episodes = (
+            run_episode(env, controller, int(s), blind_value, False, touch_refresh_steps, **expert_settings)
             for s in seeds
-        ]
+        )
+        return [result for result, _ in episodes]
     finally:
         env.close()
 

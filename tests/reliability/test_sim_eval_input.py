@@ -20,9 +20,21 @@ def test_missing_policy_folder_is_named(run_cli, tmp_path):
             ["--controller=blind", "--touch_refresh_steps=5"],
             "`touch_refresh_steps` applies to `controller=expert`",
         ),
+        (
+            ["--controller=blind", "--expert_centre_by_touch=true"],
+            "`expert_centre_by_touch` applies to `controller=expert`",
+        ),
+        (
+            ["--env.task=wipe", "--expert_position_error=0.002", "--n_episodes=1"],
+            "apply to the grasping tasks ['fragile_grasp', 'pour']; got env.task='wipe'",
+        ),
+        (
+            ["--expert_position_error=-0.001", "--n_episodes=1"],
+            "`expert_position_error` must be >= 0 m, got -0.001",
+        ),
     ],
 )
-def test_stale_touch_options_are_checked(run_cli, args, reason):
+def test_expert_diagnostic_options_are_checked(run_cli, args, reason):
     code, last, _ = run_cli(lvtg_sim_eval.main, *args)
     assert code == 2 and reason in last
 

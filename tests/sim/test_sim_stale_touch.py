@@ -75,3 +75,25 @@ def test_wilson_interval_against_published_values():
     np.testing.assert_allclose(wilson_interval(8, 10), (0.4902, 0.9433), atol=1e-4)
     np.testing.assert_allclose(wilson_interval(40, 50), (0.6696, 0.8876), atol=1e-4)
     assert wilson_interval(50, 50)[1] == pytest.approx(1.0)
+
+
+def test_sim_eval_runs_the_expert_with_its_position_diagnostics(tmp_path):
+    """`lvtg-sim-eval --expert_position_error --expert_centre_by_touch` evaluates exactly the expert that
+    `run_episodes` builds with those settings, and records them; the defaults are the expert's own."""
+    from lerobot_lvtg.scripts.lvtg_sim_eval import SimEvalConfig, run
+    from lerobot_lvtg.sim.configuration_lvtg_sim import LVTGSimEnvConfig
+
+    seeds = range(2_000_020, 2_000_024)
+    cfg = SimEvalConfig(
+        env=LVTGSimEnvConfig(task="fragile_grasp"), n_episodes=len(seeds), seed=seeds[0],
+        expert_position_error=0.004, expert_centre_by_touch=False, output_path=str(tmp_path / "m.json"),
+    )  # fmt: skip
+    metrics = run(cfg)
+    direct = run_episodes("fragile_grasp", "expert", seeds, position_error=0.004, centre_by_touch=False)
+    assert metrics["completion_rate"] == np.mean([r.success for r in direct])
+    assert metrics["damage_count"] == sum(r.damage_count for r in direct)
+    assert metrics["expert_position_error"] == 0.004 and metrics["expert_centre_by_touch"] is False
+    default = run(SimEvalConfig(env=LVTGSimEnvConfig(task="fragile_grasp"), n_episodes=2, seed=seeds[0]))
+    plain = run_episodes("fragile_grasp", "expert", seeds[:2])
+    assert default["completion_rate"] == np.mean([r.success for r in plain])
+    assert "expert_position_error" not in default
