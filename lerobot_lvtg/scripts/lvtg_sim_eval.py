@@ -146,25 +146,21 @@ def run(cfg: SimEvalConfig) -> dict:
         results = evaluate_policy(cfg, seeds)
         name = f"policy ({cfg.policy.type})"
     elif cfg.controller == "expert":
-        settings = {
-            k: v
-            for k, v in (
-                ("position_error", cfg.expert_position_error),
-                ("centre_by_touch", cfg.expert_centre_by_touch),
-            )
-            if v is not None
-        }
+        settings, details = {}, []
+        if cfg.touch_refresh_steps > 1:
+            extra["touch_refresh_steps"] = cfg.touch_refresh_steps
+            details.append(f"touch every {cfg.touch_refresh_steps}")
+        if cfg.expert_position_error is not None:
+            settings["position_error"] = cfg.expert_position_error
+            details.append(f"y error {cfg.expert_position_error * 1000:.1f} mm")
+        if cfg.expert_centre_by_touch is not None:
+            settings["centre_by_touch"] = cfg.expert_centre_by_touch
+            if not cfg.expert_centre_by_touch:
+                details.append("no touch centring")
+        extra.update({f"expert_{k}": v for k, v in settings.items()})
         results = run_episodes(
             cfg.env.task, "expert", seeds, touch_refresh_steps=cfg.touch_refresh_steps, **settings
         )
-        details = [f"touch every {cfg.touch_refresh_steps}"] if cfg.touch_refresh_steps > 1 else []
-        if cfg.touch_refresh_steps > 1:
-            extra["touch_refresh_steps"] = cfg.touch_refresh_steps
-        if "position_error" in settings:
-            details.append(f"y error {settings['position_error'] * 1000:.1f} mm")
-        if settings.get("centre_by_touch") is False:
-            details.append("no touch centring")
-        extra.update({f"expert_{k}": v for k, v in settings.items()})
         name = f"expert ({', '.join(details) or 'touch'})"
     else:
         value = cfg.blind_value

@@ -105,7 +105,14 @@ def run_episodes(
     env = LVTGSimEnv(task, obs_type="agent_pos")
     try:
         episodes = (
-            run_episode(env, controller, int(s), blind_value, False, touch_refresh_steps, **expert_settings)
+            run_episode(
+                env,
+                controller,
+                int(s),
+                blind_value,
+                touch_refresh_steps=touch_refresh_steps,
+                **expert_settings,
+            )
             for s in seeds
         )
         return [result for result, _ in episodes]

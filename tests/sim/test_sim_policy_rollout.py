@@ -1,9 +1,9 @@
 """A trained `act_lvtg` policy driving the `lvtg_sim` robot through stock `lerobot-rollout`, as users type it.
 
 Stock LeRobot 0.6.1's `lerobot-record` no longer runs policies (`RecordConfig.__post_init__` requires a
-teleop and `--policy.path` is an unknown argument); its policy-driven
-counterpart is `lerobot-rollout --strategy.type=episodic` ("mirrors the behavior of lerobot-record",
-the docstring of `lerobot.rollout.strategies.episodic`). Both runs are checked against independent expectations: LeRobot's own
+teleop and `--policy.path` is an unknown argument); its policy-driven counterpart is
+`lerobot-rollout --strategy.type=episodic` ("mirrors the behavior of lerobot-record", the docstring of
+`lerobot.rollout.strategies.episodic`). Both runs are checked against independent expectations: LeRobot's own
 `predict_action` with the checkpoint's pipelines on the recorded frames, and `LVTGSimEnv` replayed
 in-process for the same seeds.
 
@@ -120,7 +120,8 @@ def checkpoint(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def policy(checkpoint):
     """The checkpoint loaded in this process the way `lerobot-rollout` loads it (`lerobot.rollout.context`'s
-    `_load_pretrained_policy` and `build_rollout_context`): LeRobot's factory and the pipelines saved next to the weights."""
+    `_load_pretrained_policy` and `build_rollout_context`): LeRobot's factory and the pipelines saved next to
+    the weights."""
     cfg = PreTrainedConfig.from_pretrained(checkpoint)
     cfg.pretrained_path = checkpoint
     model = get_policy_class(cfg.type).from_pretrained(checkpoint, config=cfg).eval()
@@ -238,7 +239,9 @@ def test_rollout_base_runs_sim_episodes_the_policy_drives(checkpoint, policy, tm
     assert logged, out.stderr[-3000:]
     assert [e["seed"] for e in logged] == list(range(seed, seed + len(logged)))
 
-    # Replayed in-process as the base strategy runs it: the policy reset once (`RolloutStrategy._init_engine`), then in closed loop on `LVTGSimEnv` across episodes, the next seed starting as one ends.
+    # Replayed in-process as the base strategy runs it: the policy reset once
+    # (`RolloutStrategy._init_engine`), then in closed loop on `LVTGSimEnv` across episodes, the next seed
+    # starting as one ends.
     # Episodes end where a chunk does, so this also checks that the robot starts the next episode at once:
     # each chunk after the first is computed on a new episode's first frame, not on the last frame of the
     # previous episode.

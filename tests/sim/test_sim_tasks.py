@@ -110,9 +110,9 @@ def test_off_centre_grasp_is_saved_only_by_touch_centring(centre_by_touch):
     env = LVTGSimEnv("fragile_grasp", obs_type="agent_pos")
     try:
         env.reset(seed=0, options={"params": FRAGILE})
-        ctl = make_controller(env, "expert", 0)
+        ctl = make_controller(env, "expert", 0, centre_by_touch=centre_by_touch)
         ctl.reset()
-        ctl.y_error, ctl.centre_by_touch = 0.003, centre_by_touch
+        ctl.y_error = 0.003  # fixed instead of the per-episode draw
         physics = env.sim_task.physics
         offset_at_lift = None
         while True:
