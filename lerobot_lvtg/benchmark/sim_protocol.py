@@ -117,6 +117,7 @@ class ProtocolBudget:
         jobs: Variants trained and evaluated at the same time, each in its own processes with
             `cpu_count // jobs` torch threads. On 2 CPU cores two single-threaded trainings make more steps
             per second together than one two-threaded one (measured in `benchmarks/bench_training.py`).
+            A command started while fewer variants are still running gets the idle cores' threads too.
     """
 
     demos: int = 20
@@ -208,6 +209,26 @@ def execution_args(mode: str) -> list[str]:
     raise ValueError(f"execution mode must be 'ensemble:<coeff>' or 'steps:<n>' (n >= 1); got {mode!r}.")
 
 
+class CoreShare:
+    """Torch threads for the commands of variants run `jobs` at a time: the cores split among the variants
+    that are not finished, at most `jobs` of them. The last variant running gets every core; None (the
+    library's default) when variants run one at a time."""
+
+    def __init__(self, cores: int, jobs: int, variants: int):
+        self.cores, self.jobs, self.unfinished = cores, jobs, variants
+        self._lock = threading.Lock()
+
+    def threads(self) -> int | None:
+        if self.jobs == 1:
+            return None
+        with self._lock:
+            return max(1, self.cores // max(1, min(self.jobs, self.unfinished)))
+
+    def finished(self) -> None:
+        with self._lock:
+            self.unfinished -= 1
+
+
 def _py(module: str) -> list[str]:
     return [sys.executable, "-m", module]
 
@@ -244,6 +265,7 @@ def run_task_seed(
         "offline"} per checkpoint]}, "execution": {variant: {mode: metrics}} of the execution sweep,
         "timings_s": {stage: s}}.
     """
+    import torch
     from lerobot.common.train_utils import get_step_checkpoint_dir
     from lerobot.utils.constants import PRETRAINED_MODEL_DIR
 
@@ -284,10 +306,17 @@ def run_task_seed(
         ], log, reuse=reused(last_pretrained_model(enc_dir)))  # fmt: skip
         encoder = last_pretrained_model(enc_dir)
     every = budget.train_steps // budget.curve_points
-    threads = max(1, (os.cpu_count() or 1) // budget.jobs) if budget.jobs > 1 else None
+    cores = CoreShare(os.cpu_count() or 1, budget.jobs, len(budget.variants))
+    threads = cores.threads
     offline_lock = threading.Lock()
 
     def run_variant(variant: str) -> tuple[list, dict, dict]:
+        try:
+            return _train_and_score(variant)
+        finally:
+            cores.finished()
+
+    def _train_and_score(variant: str) -> tuple[list, dict, dict]:
         """Train one variant, then score its checkpoints: (curve, execution sweep, timings)."""
         out = root / f"policy_{variant}"
         extra = [f"--policy.tactile_encoder_path={encoder}"] if variant.startswith("pretrained") else []
@@ -301,7 +330,7 @@ def run_task_seed(
             f"--save_freq={every}", f"--log_freq={max(1, budget.train_steps // 10)}",
             "--wandb.enable=false", f"--seed={seed}", f"--output_dir={out}",
         ], log, reuse=reused(get_step_checkpoint_dir(out, budget.train_steps, budget.train_steps)),
-            threads=threads)  # fmt: skip
+            threads=threads())  # fmt: skip
         for step in range(every, budget.train_steps + 1, every):
             final = step == budget.train_steps
             checkpoint = get_step_checkpoint_dir(out, budget.train_steps, step) / PRETRAINED_MODEL_DIR
@@ -313,6 +342,8 @@ def run_task_seed(
             # In this process, so one variant at a time: concurrent video decoding in one process crashes
             # FFmpeg's libavutil (measured: a segfault with --jobs=2).
             with offline_lock:
+                if budget.jobs > 1:  # process-wide: safe under the lock, the only in-process torch work
+                    torch.set_num_threads(threads())
                 offline_step = evaluate_policy_offline(checkpoint, repo, ds, heldout)
             stage_times[f"offline_{variant}_{step}"] = time.perf_counter() - t0
             metrics_file = root / f"eval_{variant}_{step}.json"
@@ -320,7 +351,7 @@ def run_task_seed(
             stage_times[f"eval_{variant}_{step}"] = run_command(_py("lerobot_lvtg.scripts.lvtg_sim_eval") + [
                 f"--policy.path={checkpoint}", f"--policy.device={budget.device}",
                 f"--env.task={task}", f"--n_episodes={episodes}", f"--output_path={metrics_file}",
-            ], log, reuse=reused(metrics_file), threads=threads)  # fmt: skip
+            ], log, reuse=reused(metrics_file), threads=threads())  # fmt: skip
             curve.append({"step": step, "closed_loop": _read_metrics(metrics_file), "offline": offline_step})
         if variant in budget.execution_variants:
             for mode in budget.execution_modes:
@@ -331,7 +362,7 @@ def run_task_seed(
                 stage_times[f"eval_{variant}_{mode}"] = run_command(_py("lerobot_lvtg.scripts.lvtg_sim_eval") + [
                     f"--policy.path={checkpoint}", f"--policy.device={budget.device}", *execution_args(mode),
                     f"--env.task={task}", f"--n_episodes={budget.curve_episodes}", f"--output_path={metrics_file}",
-                ], log, reuse=reused(metrics_file), threads=threads)  # fmt: skip
+                ], log, reuse=reused(metrics_file), threads=threads())  # fmt: skip
                 sweep[mode] = _read_metrics(metrics_file)
         return curve, sweep, stage_times
 
@@ -358,11 +389,8 @@ def run_task_seed(
         for variant in budget.variants:
             record(variant, run_variant(variant))
     else:
-        import torch
-
-        # The in-process offline scoring of concurrent variants shares this process's torch threads.
+        # The in-process offline scoring of concurrent variants sets this process's torch threads.
         torch_threads = torch.get_num_threads()
-        torch.set_num_threads(threads)
         try:
             with ThreadPoolExecutor(max_workers=budget.jobs) as pool:
                 futures = {v: pool.submit(run_variant, v) for v in budget.variants}

@@ -152,7 +152,7 @@ def run(cfg: SimEvalConfig) -> dict:
             details.append(f"touch every {cfg.touch_refresh_steps}")
         if cfg.expert_position_error is not None:
             settings["position_error"] = cfg.expert_position_error
-            details.append(f"y error {cfg.expert_position_error * 1000:.1f} mm")
+            details.append(f"position error {cfg.expert_position_error * 1000:.1f} mm")
         if cfg.expert_centre_by_touch is not None:
             settings["centre_by_touch"] = cfg.expert_centre_by_touch
             if not cfg.expert_centre_by_touch:

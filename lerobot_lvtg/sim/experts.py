@@ -44,12 +44,15 @@ class Controller(abc.ABC):
 class _GraspLiftScript(Controller):
     """Reach, descend, close, lift: the shared structure of the grasping tasks' controllers.
 
-    `position_error` (m) makes the script's estimate of the object's y, the jaws' closing axis, wrong by up
-    to that much, drawn per episode, as any vision system's estimate is. `centre_by_touch` then re-centres the
-    hand on the object while closing: the pad that presses harder is the one nearer the object, so the hand
-    moves toward it (as a compliant wrist would). Without it, the nearer pad pushes the object along the
-    table while the far one closes in, and the pushing force adds to the squeeze: an off-centre grasp
-    crushes a fragile box before the far pad has a hold.
+    `position_error` (m) makes the script's estimates of the object's y, the jaws' closing axis, and of its
+    faces wrong by up to that much, drawn per episode, as any vision system's estimates are. The script knows
+    its own precision: it starts closing slowly `position_error` earlier than `SLOW_ZONE` before the face it
+    believes in, so it never meets the object at full speed (at 1.5 mm per step a stiff finger adds more
+    than 2 N in one step). `centre_by_touch` then re-centres the hand on the object while closing: the pad
+    that presses harder is the one nearer the object, so the hand moves toward it (as a compliant wrist
+    would). Without it, the nearer pad pushes the object along the table while the far one closes in, and
+    the pushing force adds to the squeeze: an off-centre grasp crushes a fragile box before the far pad has
+    a hold.
     """
 
     lift_height = 0.1
@@ -64,6 +67,7 @@ class _GraspLiftScript(Controller):
         self.lift_start: int | None = None
         self.contact_grip: float | None = None
         self.y_error = float(self.rng.uniform(-self.position_error, self.position_error))
+        self.face_error = float(self.rng.uniform(-self.position_error, self.position_error))
         self.y_shift = 0.0
 
     @abc.abstractmethod
@@ -97,10 +101,10 @@ class _GraspLiftScript(Controller):
         return np.array([prm["x"], y + self.y_shift, z, self.grip], np.float32)
 
     def approach(self) -> bool:
-        """Close fast until SLOW_ZONE before the object face; True once inside the slow zone."""
-        face = self.task.params["width"] / 2
-        if self.grip > face + SLOW_ZONE:
-            self.grip = max(face + SLOW_ZONE, self.grip - FAST_CLOSE)
+        """Close fast until the slow zone before the (estimated) object face; True once inside it."""
+        slow_from = self.task.params["width"] / 2 + self.face_error + SLOW_ZONE + self.position_error
+        if self.grip > slow_from:
+            self.grip = max(slow_from, self.grip - FAST_CLOSE)
             return False
         return True
 

@@ -104,9 +104,25 @@ def test_variants_run_concurrently_with_jobs_and_give_the_same_results(tmp_path,
     assert result["rows"] == reference["rows"] and result["execution"].keys() == {"raw"}
     assert [len(result["curves"][v]) for v in ("none", "raw")] == [2, 2]
     assert sorted(m for m, _ in calls) == sorted(m for m, _ in reference_calls)
-    # With jobs=2 on 2 cores, every command of a variant is capped to one thread; the demo generation and
-    # the baselines (before and after the variants) are not.
+    # With jobs=2 on 2 cores, both trainings (concurrent) are capped to one thread each; the scoring after
+    # them gets one or, once the other variant is done, both; the demo generation and the baselines (before
+    # and after the variants) are not capped.
     assert calls[0] == ("lerobot_lvtg.scripts.lvtg_sim_generate", None)
     assert len(calls) == 1 + 2 * (1 + 2) + 1 + 2  # generate, (train + 2 checkpoints) x 2, sweep, baselines
-    assert {t for _, t in calls[1:-2]} == ({1} if jobs == 2 else {None})
+    trainings = [t for m, t in calls if m.endswith("lvtg_train")]
+    assert trainings == ([1, 1] if jobs == 2 else [None, None])
+    assert {t for _, t in calls[1:-2]} <= ({1, 2} if jobs == 2 else {None})
     assert [t for _, t in calls[-2:]] == [None, None]
+
+
+def test_core_share_gives_the_idle_cores_to_the_variants_still_running():
+    from lerobot_lvtg.benchmark.sim_protocol import CoreShare
+
+    share = CoreShare(cores=2, jobs=2, variants=3)
+    assert share.threads() == 1  # two variants at a time, one core each
+    share.finished()
+    assert share.threads() == 1  # the third variant started beside the one still running
+    share.finished()
+    assert share.threads() == 2  # the last one alone
+    assert CoreShare(cores=16, jobs=2, variants=2).threads() == 8
+    assert CoreShare(cores=2, jobs=1, variants=3).threads() is None
