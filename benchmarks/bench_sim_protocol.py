@@ -62,7 +62,7 @@ def main() -> None:
     ap.add_argument("--seeds", nargs="*", type=int)
     ap.add_argument("--variants", nargs="*", choices=(*VARIANTS, *EXTRA_VARIANTS))
     for key in ("demos", "heldout_demos", "pretrain_steps", "train_steps", "eval_episodes", "curve_points",
-                "curve_episodes", "n_action_steps", "jobs"):  # fmt: skip
+                "curve_episodes", "chunk_size", "n_action_steps", "jobs"):  # fmt: skip
         ap.add_argument(f"--{key}", type=int, help="override the preset's value")
     ap.add_argument("--temporal_ensemble_coeff", type=float, help="ACT's ensembling coefficient; -1 = off")
     ap.add_argument("--relative_action_joints", nargs="*", help="state-relative action dims (none: absolute)")
@@ -84,7 +84,7 @@ def main() -> None:
         p["seeds"] = args.seeds
     overridden = False
     for key in ("demos", "heldout_demos", "pretrain_steps", "train_steps", "eval_episodes", "curve_points",
-                "curve_episodes", "n_action_steps", "variants", "relative_action_joints", "trainer",
+                "curve_episodes", "chunk_size", "n_action_steps", "variants", "relative_action_joints", "trainer",
                 "execution_modes", "execution_variants"):  # fmt: skip
         if getattr(args, key) is not None:
             p[key] = getattr(args, key)

@@ -72,7 +72,7 @@ POLICY_ARGS = [
     "--policy.push_to_hub=false", "--policy.pretrained_backbone_weights=null",
     "--policy.dim_model=128", "--policy.n_heads=4", "--policy.dim_feedforward=256", "--policy.n_encoder_layers=2",
     "--policy.n_decoder_layers=1", "--policy.n_vae_encoder_layers=1", "--policy.latent_dim=16",
-    "--policy.chunk_size=20", "--policy.optimizer_lr=1e-4", "--policy.optimizer_lr_backbone=1e-4",
+    "--policy.optimizer_lr=1e-4", "--policy.optimizer_lr_backbone=1e-4",
 ]  # fmt: skip
 # Training commands: LeRobot's own, or the same with the dataset decoded once into memory.
 TRAINERS = {"lerobot-train": "lerobot.scripts.lerobot_train", "lvtg-train": "lerobot_lvtg.scripts.lvtg_train"}
@@ -102,6 +102,7 @@ class ProtocolBudget:
         device: Torch device of the policies' training and evaluation ("cpu", "cuda").
         temporal_ensemble_coeff: ACT's temporal ensembling (a fresh chunk every control step, averaged
             with the earlier chunks' predictions for this step); None executes `n_action_steps` open loop.
+        chunk_size: Actions ACT predicts per chunk (the horizon of its L1 loss and of the ensembling).
         n_action_steps: Actions executed per chunk when not ensembling (1 when ensembling).
         relative_action_joints: `act_lvtg`'s state-relative action dimensions, by name ([] = absolute).
         trainer: "lvtg-train" (LeRobot's training with the dataset decoded once into memory) or
@@ -136,6 +137,7 @@ class ProtocolBudget:
     reuse: bool = False
     device: str = "cpu"
     temporal_ensemble_coeff: float | None = 0.01
+    chunk_size: int = 20
     n_action_steps: int = 1
     relative_action_joints: list[str] = field(default_factory=lambda: ["gripper"])
     trainer: str = "lvtg-train"
@@ -169,6 +171,7 @@ class ProtocolBudget:
             "eval_episodes",
             "batch_size",
             "pretrain_batch_size",
+            "chunk_size",
             "n_action_steps",
             "curve_episodes",
             "jobs",
@@ -190,6 +193,7 @@ class ProtocolBudget:
         ensemble = self.temporal_ensemble_coeff
         return [
             *POLICY_ARGS,
+            f"--policy.chunk_size={self.chunk_size}",
             f"--policy.temporal_ensemble_coeff={'null' if ensemble is None else ensemble}",
             f"--policy.n_action_steps={self.n_action_steps}",
             "--policy.relative_action_joints=[" + ",".join(self.relative_action_joints) + "]",

@@ -20,7 +20,8 @@ from lerobot_lvtg.policies.act_lvtg.modeling_act_lvtg import ACTLVTGPolicy
 
 def _both(seed=0):
     torch.manual_seed(seed)
-    ours = ACTLVTGPolicy(tiny_lvtg_config(tactile_mode="none"))
+    # LeRobot's ACT keeps PyTorch's weight layout at inference: so does ours here, for bitwise parity.
+    ours = ACTLVTGPolicy(tiny_lvtg_config(tactile_mode="none", inference_channels_last=False))
     torch.manual_seed(seed)
     ref = ACTPolicy(tiny_act_config(policy_features(drop=tuple(TACTILE_KEYS))))
     return ours, ref
@@ -214,3 +215,31 @@ def test_raw_fingers_share_one_backbone_pass_in_eval_mode_with_the_same_tokens()
     separate = [branch.backbones[0](x)["feature_map"] for x in xs]
     expected = torch.cat([branch.proj(f.mean(dim=(2, 3), keepdim=True)).flatten(1)[None] for f in separate])
     torch.testing.assert_close(tokens, expected, atol=1e-5, rtol=1e-5)
+
+
+def test_cpu_inference_holds_the_convolutions_channels_last_with_the_same_actions(tmp_path):
+    """Eval mode on CPU: every convolution weight channels-last, the actions those of the default layout
+    (float rounding apart); a checkpoint saved in eval mode reloads the same weights; training restores
+    PyTorch's layout."""
+    torch.manual_seed(0)
+    policy = ACTLVTGPolicy(tiny_lvtg_config(tactile_mode="raw"))
+    reference = copy.deepcopy(policy)
+    reference.config.inference_channels_last = False
+    convs = [
+        m.weight for m in policy.model.modules() if isinstance(m, torch.nn.Conv2d) and m.kernel_size != (1, 1)
+    ]
+    batch = random_batch()
+    policy.eval(), reference.eval()
+    assert convs and all(
+        w.is_contiguous(memory_format=torch.channels_last) and not w.is_contiguous() for w in convs
+    )
+    assert all(m.weight.is_contiguous() for m in reference.model.modules() if isinstance(m, torch.nn.Conv2d))
+    torch.testing.assert_close(
+        policy.predict_action_chunk(batch), reference.predict_action_chunk(batch), atol=1e-5, rtol=1e-5
+    )
+    policy.save_pretrained(tmp_path)
+    loaded = ACTLVTGPolicy.from_pretrained(tmp_path)
+    saved = policy.state_dict()
+    assert all(torch.equal(v, saved[k]) for k, v in loaded.state_dict().items())
+    policy.train()
+    assert all(w.is_contiguous() for w in convs)

@@ -208,6 +208,20 @@ def test_folded_encoder_is_not_saved_and_follows_loaded_weights(encoder_dir, pre
     torch.testing.assert_close(branch(batch)[0][0], branch.tactile_proj(t), atol=1e-5, rtol=1e-4)
 
 
+def test_folded_encoder_follows_the_inference_layout(pretrained_policy):
+    """In CPU eval mode the folded copy is channels-last, with the embeddings of the default layout."""
+    policy = copy.deepcopy(pretrained_policy)
+    branch = policy.model.tactile_branch
+    batch = _with_raw_inputs(random_batch())
+    policy.train()
+    default = branch._embed(batch)
+    assert branch.inference_encoder().f_v.conv1.weight.is_contiguous()
+    policy.eval()
+    weight = branch.inference_encoder().f_v.conv1.weight
+    assert weight.is_contiguous(memory_format=torch.channels_last) and not weight.is_contiguous()
+    torch.testing.assert_close(branch._embed(batch), default, atol=1e-5, rtol=1e-5)
+
+
 def test_finetuning_trains_the_tactile_tower_only(encoder_dir):
     torch.manual_seed(0)
     cfg = tiny_lvtg_config(

@@ -87,6 +87,10 @@ class ACTLVTGConfig(ACTConfig):
             success rate with and without to measure how much the policy relies on touch.
         input_image_size: (height, width) that every camera, RGB and tactile, must have, e.g. [480, 640] for
             the paper's configs; None accepts any size.
+        inference_channels_last: In eval mode on CPU, the convolution weights (ACT's backbone, the tactile
+            backbones, the frozen encoder) are held channels-last, which PyTorch's CPU convolutions run
+            faster at batch 1 (`benchmarks/bench_policy.py`); training and the saved weights keep PyTorch's
+            default layout. The same function up to float rounding.
         relative_action_joints: Action dimensions, by name (a name that equals or contains an entry, case
             insensitive, e.g. ["gripper"]), predicted as offsets from the state at the chunk's start and
             standardised per chunk step; the policy converts them back, so the robot still receives
@@ -120,6 +124,7 @@ class ACTLVTGConfig(ACTConfig):
     # Evaluation.
     tactile_diagnostic: str = "none"
     input_image_size: list[int] | None = None
+    inference_channels_last: bool = True
     # Action targets.
     relative_action_joints: list[str] = field(default_factory=list)
     action_feature_names: list[str] | None = None

@@ -219,12 +219,14 @@ class FrozenEncoderTokens(nn.Module):
 
     def inference_encoder(self) -> nn.Module:
         """The frozen encoder with its batch norms folded (the same function up to float rounding)."""
-        reference = next(self.encoder.parameters())
+        reference = next(p for p in self.encoder.parameters() if p.ndim == 4)  # a convolution weight
         # In-place weight updates (a fine-tuning optimiser step) bump the tensors' version counters.
         versions = sum(p._version for p in self.encoder.parameters()) if self.finetune else 0
-        placement = (reference.device, reference.dtype, versions)
+        # The copy follows the encoder's weight layout (channels-last while the policy is in CPU eval mode).
+        layout = torch.contiguous_format if reference.is_contiguous() else torch.channels_last
+        placement = (reference.device, reference.dtype, layout, versions)
         if self._folded is None or self._folded[1] != placement:
-            self._folded = (self.encoder.folded_for_inference(), placement)
+            self._folded = (self.encoder.folded_for_inference().to(memory_format=layout), placement)
         return self._folded[0]
 
     def _embed(self, batch: dict[str, Tensor], encoder: nn.Module | None = None) -> Tensor:
@@ -440,7 +442,23 @@ class ACTLVTGPolicy(ACTPolicy):
         self.relative_actions = self._make_relative_action_codec(dataset_stats, dataset_meta)
         if config.temporal_ensemble_coeff is not None:
             self.temporal_ensembler = ACTTemporalEnsembler(config.temporal_ensemble_coeff, config.chunk_size)
+        self._weight_layout = torch.contiguous_format
         self.reset()
+
+    def train(self, mode: bool = True) -> ACTLVTGPolicy:
+        """`nn.Module.train`, and the convolution weights' layout that goes with it: channels-last in eval
+        mode on CPU (`inference_channels_last`), PyTorch's default otherwise. `ACTPolicy.select_action`
+        calls `eval()` every step, so a layout already in place is left alone."""
+        super().train(mode)
+        if not hasattr(self, "_weight_layout"):  # during __init__
+            return self
+        on_cpu = next(self.model.parameters()).device.type == "cpu"
+        inference_cl = not mode and on_cpu and self.config.inference_channels_last
+        layout = torch.channels_last if inference_cl else torch.contiguous_format
+        if layout != self._weight_layout:
+            self.model.to(memory_format=layout)  # 4-D tensors only: the convolution weights
+            self._weight_layout = layout
+        return self
 
     def _make_relative_action_codec(self, dataset_stats, dataset_meta) -> RelativeActionCodec | None:
         """The codec of `relative_action_joints`, with statistics from the dataset when built from scratch
