@@ -11,7 +11,8 @@ encoder is frozen: no backward through it), and `pretrained` with the feature ca
 (`tactile_cache_features`, steady state once every frame was seen) <= 1.0x vision-only `act`. At
 inference, a reactive policy runs `select_action` every control step: every mode under 40 ms (25 fps), and
 `pretrained` within 1.3x of `act` with the same image streams; the frozen encoder runs with its batch norms
-folded, against the unfolded encoder in the same run.
+folded, against the unfolded encoder in the same run, and the convolutions channels-last
+(`inference_channels_last`), against PyTorch's default layout in the same run.
 
 Usage:
 
@@ -47,7 +48,15 @@ CASES = {
         "tactile_mode": "pretrained",
         "unfolded": True,
     },
+    # Baselines of the channels-last inference layout (`inference_channels_last`): PyTorch's default.
+    "act_lvtg raw, default layout": {"policy": "act_lvtg", "tactile_mode": "raw", "default_layout": True},
+    "act_lvtg pretrained, default layout": {
+        "policy": "act_lvtg",
+        "tactile_mode": "pretrained",
+        "default_layout": True,
+    },
 }
+BASELINE_CASES = ("unfolded", "default layout")
 
 
 def _features(args, tactile_as_cameras: bool, with_tactile: bool):
@@ -116,7 +125,11 @@ def build_case(name: str, args):
         cfg = ACTConfig(**common)
         cls = ACTPolicy
     else:
-        extra = {"tactile_mode": case["tactile_mode"], "tactile_cache_features": bool(case.get("cache"))}
+        extra = {
+            "tactile_mode": case["tactile_mode"],
+            "tactile_cache_features": bool(case.get("cache")),
+            "inference_channels_last": not case.get("default_layout"),
+        }
         if case["tactile_mode"] == "pretrained":
             extra["tactile_encoder_path"] = str(_encoder(args))
         cfg = ACTLVTGConfig(**common, **extra)
@@ -305,12 +318,18 @@ def main() -> None:
         f"{unfolded['select_action_s_median'] * 1e3:.1f} ms (x{unfolded['select_action_s_median'] / pre['select_action_s_median']:.2f}), "
         f"act with the same streams {same_latency * 1e3:.1f} ms"
     )
+    for mode in ("raw", "pretrained"):
+        cl, default = latency[f"act_lvtg {mode}"], latency[f"act_lvtg {mode}, default layout"]
+        print(f"select_action {mode}: channels-last {cl * 1e3:.1f} ms, default layout {default * 1e3:.1f} ms "
+              f"(x{default / cl:.2f})")  # fmt: skip
     targets = {
         "pretrained <= 1.3x act with the same image streams (medians)": pre["step_vs_act_same_streams_median"]
         <= 1.3,
         "pretrained + cache <= 1.0x vision-only act (medians)": cached["step_vs_act_rgb_median"] <= 1.0,
         "select_action < 40 ms in every act_lvtg mode (medians)": all(
-            v < 0.040 for name, v in latency.items() if name.startswith("act_lvtg") and "unfolded" not in name
+            v < 0.040
+            for name, v in latency.items()
+            if name.startswith("act_lvtg") and not any(b in name for b in BASELINE_CASES)
         ),
         "pretrained select_action <= 1.3x act with the same image streams (medians)": pre[
             "select_action_s_median"

@@ -55,6 +55,19 @@ PRESETS = {
 }  # fmt: skip
 
 
+def _measuring_args(argv: list[str]) -> list[str]:
+    """The command line without `--work_dir` (where the files went does not change what was measured)."""
+    kept, skip = [], False
+    for arg in argv:
+        if skip:
+            skip = False
+        elif arg == "--work_dir":
+            skip = True
+        elif not arg.startswith("--work_dir="):
+            kept.append(arg)
+    return kept
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--preset", choices=sorted(PRESETS), default="smoke")
@@ -119,7 +132,7 @@ def main() -> None:
     print(header)
     print(md)
     payload = {
-        "command": "python benchmarks/bench_sim_protocol.py " + " ".join(sys.argv[1:]),
+        "command": "python benchmarks/bench_sim_protocol.py " + " ".join(_measuring_args(sys.argv[1:])),
         "preset": name, "budget": p, "batch_size": budget.batch_size, "policy_args": budget.policy_args(),
         "summary": summary, "offline_summary": offline_summary, "per_seed": {t: {str(s): r for s, r in v.items()} for t, v in results.items()},
         "wall_s": wall, "table_markdown": md, "learning_curve_markdown": curves_md, "header": header,
