@@ -50,17 +50,18 @@ class _GraspLiftScript(Controller):
     believes in, so it never meets the object at full speed (at 1.5 mm per step a stiff finger adds more
     than 2 N in one step). `centre_by_touch` then re-centres the hand on the object while closing: the pad
     that presses harder is the one nearer the object, so the hand moves toward it (as a compliant wrist
-    would). Without it, the nearer pad pushes the object along the table while the far one closes in, and
-    the pushing force adds to the squeeze: an off-centre grasp crushes a fragile box before the far pad has
-    a hold.
+    would), and while the pads differ by more than `CENTRE_HOLD` the jaws stop closing. Without it, the
+    nearer pad pushes the object along the table while the far one closes in, and the pushing force adds to
+    the squeeze: an off-centre grasp crushes a fragile box before the far pad has a hold.
     """
 
     lift_height = 0.1
     lift_steps = 30
     position_error = 0.0
     centre_by_touch = False
-    CENTRE_GAIN = 0.0003  # m of hand motion per N of left-right pad force difference, per step
+    CENTRE_GAIN = 0.001  # m of hand motion per N of left-right pad force difference, per step
     CENTRE_STEP = 0.0004  # m per step at most
+    CENTRE_HOLD = 0.3  # N of left-right difference above which the jaws stop closing until re-centred
 
     def reset(self):
         self.grip = OPEN
@@ -88,11 +89,15 @@ class _GraspLiftScript(Controller):
             return np.array([prm["x"], y, gz * f, OPEN], np.float32)
         normal = task.physics.pad_normal_forces()
         if self.lift_start is None:
+            one_sided = False
             if self.centre_by_touch:
                 # Pads: (left, right) = (+y, -y) side of the hand.
-                shift = self.CENTRE_GAIN * float(normal[0] - normal[1])
+                imbalance = float(normal[0] - normal[1])
+                shift = self.CENTRE_GAIN * imbalance
                 self.y_shift += float(np.clip(shift, -self.CENTRE_STEP, self.CENTRE_STEP))
-            if self.close_step(normal):
+                # One pad pushes the object on its own: re-centre before squeezing any further.
+                one_sided = abs(imbalance) > self.CENTRE_HOLD
+            if not one_sided and self.close_step(normal):
                 self.lift_start = t
             z = gz
         else:

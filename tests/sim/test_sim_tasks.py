@@ -128,3 +128,34 @@ def test_off_centre_grasp_is_saved_only_by_touch_centring(centre_by_touch):
         assert offset_at_lift < 0.001
     else:
         assert info["failure"] == "damage"
+
+
+def test_expert_stops_closing_while_one_pad_pushes_alone():
+    """With a 3 mm y error the nearer pad touches first: on every closing step where the pads' forces (read
+    from the physics before the step) differ by more than CENTRE_HOLD, the grip command stays where it was."""
+    from lerobot_lvtg.sim.rollout import make_controller
+
+    env = LVTGSimEnv("fragile_grasp", obs_type="agent_pos")
+    try:
+        env.reset(seed=0, options={"params": FRAGILE})
+        ctl = make_controller(env, "expert", 0)
+        ctl.reset()
+        ctl.y_error = 0.003
+        physics = env.sim_task.physics
+        held, closed, previous = 0, 0, None
+        while True:
+            normal = physics.pad_normal_forces()
+            action = ctl.act()
+            if previous is not None and ctl.lift_start is None and normal.max() > 0:
+                if abs(normal[0] - normal[1]) > ctl.CENTRE_HOLD:
+                    assert action[3] == previous[3]
+                    held += 1
+                else:
+                    closed += action[3] < previous[3]
+            previous = action
+            _, _, terminated, truncated, info = env.step(action)
+            if terminated or truncated:
+                break
+    finally:
+        env.close()
+    assert held > 0 and closed > 0 and info["is_success"]
