@@ -96,10 +96,10 @@ class DemoConfig:
     output_dir: Path = Path("outputs/lvtg_demo")
     overwrite: bool = False
     sim_task: str = "fragile_grasp"
-    sim_demos: int = 20
-    sim_heldout_demos: int = 5
-    sim_pretrain_steps: int = 100
-    sim_train_steps: int = 200
+    sim_demos: int = 16
+    sim_heldout_demos: int = 4
+    sim_pretrain_steps: int = 50
+    sim_train_steps: int = 100
     sim_eval_episodes: int = 10
     sim_blind_tune_episodes: int = 10
     sim_jobs: int = 2
