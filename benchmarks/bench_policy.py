@@ -188,7 +188,12 @@ def time_cases(args) -> dict:
     latency = {name: [] for name in CASES}
     for r in range(args.warmup + args.rounds):
         for name, (policy, batch, optimizer) in built.items():
+            # Switching between training and inference changes the weight layout and rebuilds the folded
+            # encoder: an untimed call in each mode first, so both are timed as a trainer or a deployed
+            # policy runs them, in their steady state.
+            train_step(policy, batch, optimizer)
             dt_step = _timed(lambda p=policy, b=batch, o=optimizer: train_step(p, b, o), device)
+            select_action(policy, batch)
             dt_sel = _timed(lambda p=policy, b=batch: select_action(p, b), device)
             if r >= args.warmup:  # the cache case is then in its steady state (every frame seen)
                 steps[name].append(dt_step)
