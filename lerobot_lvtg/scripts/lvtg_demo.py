@@ -74,8 +74,9 @@ class DemoConfig:
         sim_train_steps: `lerobot-train` steps of each policy variant (sim).
         sim_eval_episodes: `lvtg-sim-eval` episodes of every controller, the same seeds for all (sim).
         sim_blind_tune_episodes: Episodes per candidate constant when tuning the touch-blind baseline (sim).
-        sim_jobs: Variants trained at the same time, each with cpu_count // sim_jobs threads (sim); on 2
-            cores two single-threaded trainings make more steps per second together than one two-threaded.
+        sim_jobs: Variants trained at the same time, each with cpu_count // sim_jobs threads while they run
+            together and the last one with all of them (sim); on 2 cores two single-threaded trainings make
+            more steps per second together than one two-threaded.
         num_episodes: Episodes of the synthetic dataset.
         episode_length: Frames per episode.
         held_out_episodes: Last episodes kept out of pretraining and policy training, for evaluation.
