@@ -346,8 +346,8 @@ def run_task_seed(
             # In this process, so one variant at a time: concurrent video decoding in one process crashes
             # FFmpeg's libavutil (measured: a segfault with --jobs=2).
             with offline_lock:
-                if budget.jobs > 1:  # process-wide: safe under the lock, the only in-process torch work
-                    torch.set_num_threads(threads())
+                if (n_threads := threads()) is not None:  # process-wide: safe under the lock, the only
+                    torch.set_num_threads(n_threads)  # in-process torch work
                 offline_step = evaluate_policy_offline(checkpoint, repo, ds, heldout)
             stage_times[f"offline_{variant}_{step}"] = time.perf_counter() - t0
             metrics_file = root / f"eval_{variant}_{step}.json"
