@@ -45,7 +45,8 @@ PRESETS = {
     # Two variants at a time, one torch thread each: more training steps per second on 2 cores.
     "cpu": {"demos": 40, "pretrain_steps": 600, "train_steps": 3000, "eval_episodes": 50, "seeds": [0],
             "tasks": ["fragile_grasp"], "curve_points": 3, "curve_episodes": 10,
-            "execution_modes": ["ensemble:-0.3"], "execution_variants": ["raw"], "jobs": 2},
+            "execution_modes": ["ensemble:0.01"], "execution_episodes": 20, "execution_variants": ["raw"],
+            "jobs": 2},
     # One task on one H100-class GPU in about 8 minutes (sim and rendering stay on the CPU cores): not yet run.
     "gpu": {"demos": 60, "pretrain_steps": 600, "train_steps": 4000, "eval_episodes": 50, "seeds": [0],
             "tasks": ["fragile_grasp"], "batch_size": 32, "pretrain_batch_size": 64, "device": "cuda",
@@ -75,10 +76,15 @@ def main() -> None:
     ap.add_argument("--seeds", nargs="*", type=int)
     ap.add_argument("--variants", nargs="*", choices=(*VARIANTS, *EXTRA_VARIANTS))
     for key in ("demos", "heldout_demos", "pretrain_steps", "train_steps", "eval_episodes", "curve_points",
-                "curve_episodes", "chunk_size", "n_action_steps", "jobs"):  # fmt: skip
+                "curve_episodes", "execution_episodes", "chunk_size", "n_action_steps", "jobs"):  # fmt: skip
         ap.add_argument(f"--{key}", type=int, help="override the preset's value")
     ap.add_argument("--temporal_ensemble_coeff", type=float, help="ACT's ensembling coefficient; -1 = off")
     ap.add_argument("--relative_action_joints", nargs="*", help="state-relative action dims (none: absolute)")
+    ap.add_argument(
+        "--reactive_action_joints",
+        nargs="*",
+        help="action dims left out of the ensembling (none: all ensembled)",
+    )
     ap.add_argument("--trainer", choices=("lvtg-train", "lerobot-train"))
     ap.add_argument(
         "--execution_modes", nargs="*", help="e.g. ensemble:0.01 steps:1 steps:5 (final policies)"
@@ -97,8 +103,9 @@ def main() -> None:
         p["seeds"] = args.seeds
     overridden = False
     for key in ("demos", "heldout_demos", "pretrain_steps", "train_steps", "eval_episodes", "curve_points",
-                "curve_episodes", "chunk_size", "n_action_steps", "variants", "relative_action_joints", "trainer",
-                "execution_modes", "execution_variants"):  # fmt: skip
+                "curve_episodes", "execution_episodes", "chunk_size", "n_action_steps", "variants",
+                "relative_action_joints", "reactive_action_joints", "trainer", "execution_modes",
+                "execution_variants"):  # fmt: skip
         if getattr(args, key) is not None:
             p[key] = getattr(args, key)
             overridden = True
@@ -106,6 +113,8 @@ def main() -> None:
         p["temporal_ensemble_coeff"] = (
             None if args.temporal_ensemble_coeff < 0 else args.temporal_ensemble_coeff
         )
+        if p["temporal_ensemble_coeff"] is None and args.reactive_action_joints is None:
+            p["reactive_action_joints"] = []  # nothing to leave out of an ensemble that is off
         overridden = True
     name = args.name or ("custom" if overridden else args.preset)
     p["reuse"] = args.reuse

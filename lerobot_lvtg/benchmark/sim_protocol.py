@@ -105,6 +105,8 @@ class ProtocolBudget:
         chunk_size: Actions ACT predicts per chunk (the horizon of its L1 loss and of the ensembling).
         n_action_steps: Actions executed per chunk when not ensembling (1 when ensembling).
         relative_action_joints: `act_lvtg`'s state-relative action dimensions, by name ([] = absolute).
+        reactive_action_joints: Action dimensions that skip the temporal ensembling and act on the newest
+            chunk alone ([] = every dimension ensembled, ACT's way).
         trainer: "lvtg-train" (LeRobot's training with the dataset decoded once into memory) or
             "lerobot-train".
         curve_points: Checkpoints per policy on the learning curve (evenly spaced; the last is the final
@@ -112,8 +114,10 @@ class ProtocolBudget:
         curve_episodes: Closed-loop episodes of each intermediate checkpoint (the final one gets
             `eval_episodes`).
         execution_modes: Other ways to execute the final policies, each scored closed loop on
-            `curve_episodes` (the same seeds): "ensemble:<coeff>" (ACT's temporal ensembling) or
-            "steps:<n>" (n actions per chunk, open loop).
+            `execution_episodes` (the same seeds): ACT's own, without reactive dimensions:
+            "ensemble:<coeff>" (temporal ensembling of every dimension) or "steps:<n>" (n actions per
+            chunk, open loop).
+        execution_episodes: Closed-loop episodes of each execution mode; None = `curve_episodes`.
         execution_variants: The variants whose final policy gets the `execution_modes` sweep.
         jobs: Variants trained and evaluated at the same time, each in its own processes with
             `cpu_count // jobs` torch threads. On 2 CPU cores two single-threaded trainings make more steps
@@ -140,10 +144,12 @@ class ProtocolBudget:
     chunk_size: int = 20
     n_action_steps: int = 1
     relative_action_joints: list[str] = field(default_factory=lambda: ["gripper"])
+    reactive_action_joints: list[str] = field(default_factory=lambda: ["gripper"])
     trainer: str = "lvtg-train"
     curve_points: int = 1
     curve_episodes: int = 20
     execution_modes: list[str] = field(default_factory=list)
+    execution_episodes: int | None = None
     execution_variants: list[str] = field(default_factory=lambda: ["raw"])
     jobs: int = 1
 
@@ -154,6 +160,13 @@ class ProtocolBudget:
             raise ValueError(f"`trainer` must be one of {list(TRAINERS)}; got {self.trainer!r}.")
         if self.temporal_ensemble_coeff is not None and self.n_action_steps != 1:
             raise ValueError("Temporal ensembling executes one action per chunk: set `n_action_steps=1`.")
+        if self.reactive_action_joints and self.temporal_ensemble_coeff is None:
+            raise ValueError(
+                "`reactive_action_joints` act on a fresh chunk every step, which needs temporal ensembling: "
+                "set `temporal_ensemble_coeff` or `reactive_action_joints=[]`."
+            )
+        if self.execution_episodes is not None and self.execution_episodes < 1:
+            raise ValueError(f"`execution_episodes` must be >= 1; got {self.execution_episodes}.")
         if self.curve_points < 1 or self.train_steps % self.curve_points:
             raise ValueError(
                 f"`curve_points` must be >= 1 and divide `train_steps` ({self.train_steps}); got {self.curve_points}."
@@ -196,18 +209,26 @@ class ProtocolBudget:
             f"--policy.chunk_size={self.chunk_size}",
             f"--policy.temporal_ensemble_coeff={'null' if ensemble is None else ensemble}",
             f"--policy.n_action_steps={self.n_action_steps}",
-            "--policy.relative_action_joints=[" + ",".join(self.relative_action_joints) + "]",
+            # JSON lists: draccus reads a bare [gripper] only without a config file (not after --policy.path).
+            f"--policy.relative_action_joints={json.dumps(self.relative_action_joints)}",
+            f"--policy.reactive_action_joints={json.dumps(self.reactive_action_joints)}",
         ]
 
 
 def execution_args(mode: str) -> list[str]:
-    """`lvtg-sim-eval` overrides of a checkpoint's execution: "ensemble:<coeff>" or "steps:<n>"."""
+    """`lvtg-sim-eval` overrides of a checkpoint's execution, ACT's own (no reactive dimensions):
+    "ensemble:<coeff>" or "steps:<n>"."""
     kind, _, value = mode.partition(":")
+    act_only = "--policy.reactive_action_joints=[]"
     try:
         if kind == "ensemble":
-            return [f"--policy.temporal_ensemble_coeff={float(value)}", "--policy.n_action_steps=1"]
+            return [f"--policy.temporal_ensemble_coeff={float(value)}", "--policy.n_action_steps=1", act_only]
         if kind == "steps" and int(value) >= 1:
-            return ["--policy.temporal_ensemble_coeff=null", f"--policy.n_action_steps={int(value)}"]
+            return [
+                "--policy.temporal_ensemble_coeff=null",
+                f"--policy.n_action_steps={int(value)}",
+                act_only,
+            ]
     except ValueError:
         pass
     raise ValueError(f"execution mode must be 'ensemble:<coeff>' or 'steps:<n>' (n >= 1); got {mode!r}.")
@@ -358,14 +379,13 @@ def run_task_seed(
             ], log, reuse=reused(metrics_file), threads=threads())  # fmt: skip
             curve.append({"step": step, "closed_loop": _read_metrics(metrics_file), "offline": offline_step})
         if variant in budget.execution_variants:
+            n_sweep = budget.execution_episodes or budget.curve_episodes
             for mode in budget.execution_modes:
                 metrics_file = root / f"eval_{variant}_{mode.replace(':', '_')}.json"
-                say(
-                    f"[{task} seed {seed}] {variant} executed {mode}: lvtg-sim-eval, {budget.curve_episodes} episodes"
-                )
+                say(f"[{task} seed {seed}] {variant} executed {mode}: lvtg-sim-eval, {n_sweep} episodes")
                 stage_times[f"eval_{variant}_{mode}"] = run_command(_py("lerobot_lvtg.scripts.lvtg_sim_eval") + [
                     f"--policy.path={checkpoint}", f"--policy.device={budget.device}", *execution_args(mode),
-                    f"--env.task={task}", f"--n_episodes={budget.curve_episodes}", f"--output_path={metrics_file}",
+                    f"--env.task={task}", f"--n_episodes={n_sweep}", f"--output_path={metrics_file}",
                 ], log, reuse=reused(metrics_file), threads=threads())  # fmt: skip
                 sweep[mode] = _read_metrics(metrics_file)
         return curve, sweep, stage_times

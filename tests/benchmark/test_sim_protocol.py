@@ -13,11 +13,17 @@ from lerobot_lvtg.utils.commands import run_command
 
 
 def test_execution_modes_become_lvtg_sim_eval_overrides():
+    # ACT's own execution: every dimension ensembled, or open loop; no reactive dimensions either way.
     assert execution_args("ensemble:0.01") == [
         "--policy.temporal_ensemble_coeff=0.01",
         "--policy.n_action_steps=1",
+        "--policy.reactive_action_joints=[]",
     ]
-    assert execution_args("steps:5") == ["--policy.temporal_ensemble_coeff=null", "--policy.n_action_steps=5"]
+    assert execution_args("steps:5") == [
+        "--policy.temporal_ensemble_coeff=null",
+        "--policy.n_action_steps=5",
+        "--policy.reactive_action_joints=[]",
+    ]
     for bad in ("steps:0", "steps:x", "chunks:3", "ensemble"):
         with pytest.raises(ValueError, match="execution mode"):
             execution_args(bad)
@@ -26,10 +32,16 @@ def test_execution_modes_become_lvtg_sim_eval_overrides():
 def test_budget_policy_args_carry_execution_and_relative_targets():
     args = ProtocolBudget(tasks=["wipe"], variants=["raw"]).policy_args()
     assert "--policy.temporal_ensemble_coeff=0.01" in args and "--policy.n_action_steps=1" in args
-    assert "--policy.relative_action_joints=[gripper]" in args
-    open_loop = ProtocolBudget(temporal_ensemble_coeff=None, n_action_steps=5, relative_action_joints=[])
+    assert '--policy.relative_action_joints=["gripper"]' in args
+    assert '--policy.reactive_action_joints=["gripper"]' in args
+    open_loop = ProtocolBudget(
+        temporal_ensemble_coeff=None, n_action_steps=5, relative_action_joints=[], reactive_action_joints=[]
+    )
     assert "--policy.temporal_ensemble_coeff=null" in open_loop.policy_args()
     assert "--policy.relative_action_joints=[]" in open_loop.policy_args()
+    assert "--policy.reactive_action_joints=[]" in open_loop.policy_args()
+    with pytest.raises(ValueError, match="reactive_action_joints"):
+        ProtocolBudget(temporal_ensemble_coeff=None, n_action_steps=5)
     with pytest.raises(ValueError, match="n_action_steps=1"):
         ProtocolBudget(n_action_steps=5)
     with pytest.raises(ValueError, match="curve_points"):

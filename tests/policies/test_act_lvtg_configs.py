@@ -45,6 +45,7 @@ def test_cpu_profile_is_small_and_cli_overridable(monkeypatch, variant):
     assert cfg.steps == 7  # the command line wins over the file
     # Reactive execution: a fresh chunk every control step, ensembled (ACT's temporal ensembling).
     assert (p.temporal_ensemble_coeff, p.n_action_steps, p.chunk_size) == (0.01, 1, 20)
+    assert p.reactive_action_joints == ["gripper"]  # the grip acts on the newest chunk alone
 
 
 def test_training_preset_is_acts_adamw_with_the_fused_kernel(monkeypatch):

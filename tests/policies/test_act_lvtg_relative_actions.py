@@ -16,7 +16,7 @@ from lerobot_lvtg.policies.act_lvtg.relative_actions import (
     RelativeActionCodec,
     offset_statistics,
     read_episode_columns,
-    resolve_relative_dims,
+    resolve_action_dims,
 )
 
 
@@ -36,15 +36,15 @@ def test_offset_statistics_match_a_direct_computation():
         np.testing.assert_allclose(std[k], np.std(diffs, 0), atol=1e-12)
 
 
-def test_resolve_relative_dims_by_name_and_errors():
+def test_resolve_action_dims_by_name_and_errors():
     names = ["shoulder_pan.pos", "elbow.pos", "gripper.pos"]
-    assert resolve_relative_dims(["gripper"], names, 3) == [2]
-    assert resolve_relative_dims(["GRIPPER", "elbow.pos"], names, 3) == [1, 2]
-    assert resolve_relative_dims([], None, 3) == []
+    assert resolve_action_dims(["gripper"], names, 3) == [2]
+    assert resolve_action_dims(["GRIPPER", "elbow.pos"], names, 3) == [1, 2]
+    assert resolve_action_dims([], None, 3) == []
     with pytest.raises(ValueError, match="'wrist' matches no action dimension"):
-        resolve_relative_dims(["wrist"], names, 3)
+        resolve_action_dims(["wrist"], names, 3)
     with pytest.raises(ValueError, match="has no names"):
-        resolve_relative_dims(["gripper"], None, 3)
+        resolve_action_dims(["gripper"], None, 3)
 
 
 @pytest.mark.parametrize("mode", [NormalizationMode.MEAN_STD, NormalizationMode.MIN_MAX])
@@ -157,3 +157,37 @@ def test_relative_codec_survives_a_checkpoint_round_trip(synthetic_dataset, tmp_
     policy.eval()
     loaded.eval()
     torch.testing.assert_close(loaded.predict_action_chunk(batch), policy.predict_action_chunk(batch))
+
+
+@pytest.mark.parametrize("use_vae", [False, True])
+def test_action_loss_weights_weigh_acts_l1_per_dimension(synthetic_dataset, use_vae):
+    """The weighted loss equals w * |target - prediction| averaged by hand, with the network's own
+    (unweighted) prediction, plus ACT's KL term."""
+    policy, pre, _, meta = _relative_policy(
+        synthetic_dataset, use_vae=use_vae, action_loss_weights={"gripper": 4.0}
+    )
+    grip = JOINT_NAMES.index("gripper")
+    expected_weights = torch.ones(len(JOINT_NAMES))
+    expected_weights[grip] = 4.0
+    torch.testing.assert_close(policy.loss_weights, expected_weights)
+    policy.train()
+    batch = pre(_observation(meta, seed=4))
+    batch[ACTION] = torch.randn(1, 4, 7, generator=torch.Generator().manual_seed(5))
+    batch["action_is_pad"] = torch.tensor([[False, False, False, True]])
+    torch.manual_seed(0)
+    loss, info = policy.forward(batch)
+    torch.manual_seed(0)
+    target = policy.relative_actions.encode(batch[ACTION], batch[OBS_STATE])
+    images = dict(
+        batch, **{ACTION: target, "observation.images": [batch[k] for k in policy.config.image_features]}
+    )
+    predicted, (mu, log_sigma_x2) = policy.model(images)
+    weighted = ((predicted - target).abs() * expected_weights)[:, :3]  # the padded step is masked
+    expected = weighted.mean()
+    if use_vae:
+        kld = (-0.5 * (1 + log_sigma_x2 - mu.pow(2) - log_sigma_x2.exp())).sum(-1).mean()
+        expected = expected + policy.config.kl_weight * kld
+    torch.testing.assert_close(loss, expected)
+    assert info["l1_loss"] == pytest.approx(weighted.mean().item(), rel=1e-5)
+    with pytest.raises(ValueError, match=r"`action_loss_weights` entry 'wrist'"):
+        _relative_policy(synthetic_dataset, action_loss_weights={"wrist": 2.0})

@@ -338,6 +338,7 @@ def test_lerobot_eval_runs_a_checkpoint_with_the_cpu_profiles_reactive_execution
     saved = json.loads((ckpt / "config.json").read_text())
     assert (saved["temporal_ensemble_coeff"], saved["n_action_steps"]) == (0.01, 1)
     assert saved["relative_action_joints"] == ["gripper"]
+    assert saved["reactive_action_joints"] == ["gripper"]
     eval_dir = tmp_path / "eval"
     _run([sys.executable, "-m", "lerobot.scripts.lerobot_eval", f"--policy.path={ckpt}", "--policy.device=cpu",
           "--env.type=lvtg_sim", "--env.task=fragile_grasp", "--env.image_size=32", "--env.episode_length=20",
@@ -370,7 +371,7 @@ def test_lerobot_eval_runs_a_checkpoint_with_the_cpu_profiles_reactive_execution
 
     def counting(self, batch):
         calls.append(1)
-        ensembled.append(getattr(self, "temporal_ensembler", None) is not None)
+        ensembled.append(getattr(self, "temporal_ensembler", None) is not None and self.reactive_dims == [3])
         return original(self, batch)
 
     ACTLVTGPolicy.predict_action_chunk = counting

@@ -96,6 +96,15 @@ class ACTLVTGConfig(ACTConfig):
             standardised per chunk step; the policy converts them back, so the robot still receives
             absolute targets. Empty (default, the paper's): every target absolute. Action dimension i is
             taken relative to state dimension i. See `relative_actions.py`.
+        reactive_action_joints: Action dimensions, by name as in `relative_action_joints`, that temporal
+            ensembling leaves out: they take the newest chunk's first action, predicted from the latest
+            observation, while the others stay averaged over the overlapping chunks. Averaging a decision
+            that touch drives with the predictions of chunks made before the contact delays it by about half
+            the chunk (on the simulated fragile grasp, the grip keeps closing after the force target).
+            Needs `temporal_ensemble_coeff`. Empty (default, ACT's): every dimension ensembled.
+        action_loss_weights: Weights of ACT's L1 loss per action dimension, by name as in
+            `relative_action_joints` (e.g. {"gripper": 4.0}); unnamed dimensions weigh 1. Empty (default,
+            ACT's): an unweighted mean.
         action_feature_names: Names of the action dimensions, filled in from the dataset by LeRobot's
             `make_policy`; leave it unset.
         optimizer_fused: The training preset's AdamW uses PyTorch's fused kernel (`FusedAdamWConfig`);
@@ -127,6 +136,8 @@ class ACTLVTGConfig(ACTConfig):
     inference_channels_last: bool = True
     # Action targets.
     relative_action_joints: list[str] = field(default_factory=list)
+    reactive_action_joints: list[str] = field(default_factory=list)
+    action_loss_weights: dict[str, float] = field(default_factory=dict)
     action_feature_names: list[str] | None = None
     # Training.
     optimizer_fused: bool = True

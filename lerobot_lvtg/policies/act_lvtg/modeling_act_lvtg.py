@@ -19,8 +19,9 @@ What changes from upstream `lerobot/policies/act/modeling_act.py` (v0.6.1), whic
   resolution (300 extra tokens per finger at 480x640 would triple the encoder sequence).
 * `ACTLVTGPolicy(ACTPolicy)` swaps the model and, with `relative_action_joints`, wraps ACT's `forward`
   and `predict_action_chunk` to train on state-relative targets and hand out absolute ones
-  (`relative_actions.py`); `select_action` (queue or temporal ensembling) and `get_optim_params` are ACT's
-  (a frozen encoder has no trainable parameters, so it gets no LR group).
+  (`relative_actions.py`); `select_action` (queue or temporal ensembling) is ACT's, except that the
+  `reactive_action_joints` skip the ensembling; `get_optim_params` is ACT's (a frozen encoder has no
+  trainable parameters, so it gets no LR group).
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ from lerobot_lvtg.policies.act_lvtg.relative_actions import (
     check_state_alignment,
     offset_statistics,
     read_episode_columns,
-    resolve_relative_dims,
+    resolve_action_dims,
 )
 from lerobot_lvtg.policies.act_lvtg.steps_act_lvtg import raw_input_key
 
@@ -442,6 +443,8 @@ class ACTLVTGPolicy(ACTPolicy):
         self.relative_actions = self._make_relative_action_codec(dataset_stats, dataset_meta)
         if config.temporal_ensemble_coeff is not None:
             self.temporal_ensembler = ACTTemporalEnsembler(config.temporal_ensemble_coeff, config.chunk_size)
+        self.reactive_dims = self._resolve_reactive_dims()
+        self.loss_weights = self._resolve_loss_weights()
         self._weight_layout = torch.contiguous_format
         self.reset()
 
@@ -460,12 +463,84 @@ class ACTLVTGPolicy(ACTPolicy):
             self._weight_layout = layout
         return self
 
+    def _resolve_reactive_dims(self) -> list[int]:
+        """The action dimensions of `reactive_action_joints`; refused without temporal ensembling."""
+        config = self.config
+        dims = resolve_action_dims(
+            config.reactive_action_joints,
+            config.action_feature_names,
+            config.action_feature.shape[0],
+            field="reactive_action_joints",
+        )
+        if dims and config.temporal_ensemble_coeff is None:
+            raise ValueError(
+                f"`reactive_action_joints={config.reactive_action_joints}` takes those dimensions from a fresh "
+                "chunk every control step, which only temporal ensembling predicts: set "
+                "`temporal_ensemble_coeff` (and `n_action_steps=1`), or `reactive_action_joints=[]`."
+            )
+        return dims
+
+    def _resolve_loss_weights(self) -> Tensor | None:
+        """`action_loss_weights` as one weight per action dimension (None: ACT's unweighted loss)."""
+        config = self.config
+        if not config.action_loss_weights:
+            return None
+        weights = torch.ones(config.action_feature.shape[0])
+        for name, weight in config.action_loss_weights.items():
+            if not weight > 0:
+                raise ValueError(f"`action_loss_weights` of {name!r} must be positive, got {weight}.")
+            dims = resolve_action_dims(
+                [name], config.action_feature_names, len(weights), field="action_loss_weights"
+            )
+            weights[dims] = float(weight)
+        return weights
+
+    @contextlib.contextmanager
+    def _weighted_l1(self, batch: dict[str, Tensor]) -> Iterator[dict[str, Tensor]]:
+        """ACT's `forward` with its L1 term weighted per action dimension, without re-deriving its loss.
+
+        L1 is homogeneous, so w * |a - a_hat| = |w a - w a_hat|: ACT's loss gets targets scaled by w, and a
+        forward hook scales the model's predicted chunk by w. A pre-hook hands the model the unscaled
+        targets, which its VAE encoder reads, so the network computes exactly what it computes unweighted.
+        """
+        weights = self.loss_weights.to(batch[ACTION].device)
+        unscaled = batch[ACTION]
+
+        def model_inputs(module, args):
+            return (dict(args[0], **{ACTION: unscaled}), *args[1:])
+
+        def scaled_prediction(module, args, output):
+            actions_hat, latent = output
+            return actions_hat * weights, latent
+
+        hooks = [
+            self.model.register_forward_pre_hook(model_inputs),
+            self.model.register_forward_hook(scaled_prediction),
+        ]
+        try:
+            yield dict(batch, **{ACTION: unscaled * weights})
+        finally:
+            for hook in hooks:
+                hook.remove()
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor]) -> Tensor:
+        """ACT's `select_action`; under temporal ensembling the `reactive_action_joints` dimensions are the
+        newest chunk's first action instead of the ensemble's (the ensembler still sees the whole chunk)."""
+        if not self.reactive_dims:
+            return super().select_action(batch)
+        self.eval()
+        actions = self.predict_action_chunk(batch)
+        action = self.temporal_ensembler.update(actions).clone()
+        action[:, self.reactive_dims] = actions[:, 0, self.reactive_dims]
+        return action
+
     def _make_relative_action_codec(self, dataset_stats, dataset_meta) -> RelativeActionCodec | None:
         """The codec of `relative_action_joints`, with statistics from the dataset when built from scratch
         (from a checkpoint they are buffers in `model.safetensors`)."""
         config = self.config
         action_dim = config.action_feature.shape[0]
-        dims = resolve_relative_dims(config.relative_action_joints, config.action_feature_names, action_dim)
+        dims = resolve_action_dims(config.relative_action_joints, config.action_feature_names, action_dim)
         if not dims:
             return None
         if config.robot_state_feature is None:
@@ -494,10 +569,14 @@ class ACTLVTGPolicy(ACTPolicy):
         return codec
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
-        """ACT's loss, on state-relative targets for the `relative_action_joints` dimensions."""
+        """ACT's loss, on state-relative targets for the `relative_action_joints` dimensions, weighted by
+        `action_loss_weights`."""
         if self.relative_actions is not None and ACTION in batch:
             batch = dict(batch, **{ACTION: self.relative_actions.encode(batch[ACTION], batch[OBS_STATE])})
-        return super().forward(batch)
+        if self.loss_weights is None or ACTION not in batch:
+            return super().forward(batch)
+        with self._weighted_l1(batch) as weighted:
+            return super().forward(weighted)
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor]) -> Tensor:

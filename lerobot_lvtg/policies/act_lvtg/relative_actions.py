@@ -35,8 +35,11 @@ NORMALIZER_EPS = 1e-8
 MIN_OFFSET_STD = 1e-6
 
 
-def resolve_relative_dims(tokens: list[str], action_names: list[str] | None, action_dim: int) -> list[int]:
-    """Indices of the action dimensions whose name equals or contains one of `tokens` (case-insensitive).
+def resolve_action_dims(
+    tokens: list[str], action_names: list[str] | None, action_dim: int, field: str = "relative_action_joints"
+) -> list[int]:
+    """Indices of the action dimensions whose name equals or contains one of `tokens` (case-insensitive);
+    `field` is the config field the tokens come from, named in the errors.
 
     Raises:
         ValueError: names are unknown, or a token matches no action dimension (the message lists them).
@@ -45,7 +48,7 @@ def resolve_relative_dims(tokens: list[str], action_names: list[str] | None, act
         return []
     if action_names is None or len(action_names) != action_dim:
         raise ValueError(
-            f"`relative_action_joints={tokens}` selects action dimensions by name, but the dataset's "
+            f"`{field}={tokens}` selects action dimensions by name, but the dataset's "
             f"action feature has no names for its {action_dim} dimensions (meta/info.json `names`)."
         )
     names = [str(n).lower() for n in action_names]
@@ -53,9 +56,7 @@ def resolve_relative_dims(tokens: list[str], action_names: list[str] | None, act
     for token in tokens:
         hits = [i for i, n in enumerate(names) if token.lower() == n or token.lower() in n]
         if not hits:
-            raise ValueError(
-                f"`relative_action_joints` entry {token!r} matches no action dimension; names: {action_names}."
-            )
+            raise ValueError(f"`{field}` entry {token!r} matches no action dimension; names: {action_names}.")
         dims.extend(hits)
     return sorted(set(dims))
 
