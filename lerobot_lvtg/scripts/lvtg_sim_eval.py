@@ -11,6 +11,7 @@ Examples:
     lvtg-sim-eval --env.task=wipe --controller=blind
     lvtg-sim-eval --env.task=pour --controller=expert --touch_refresh_steps=10   # how reactive must it be?
     lvtg-sim-eval --env.task=fragile_grasp --expert_position_error=0.004 --expert_centre_by_touch=false
+    lvtg-sim-eval --env.task=fragile_grasp --n_episodes=5 --trace_path=trace.jsonl   # every step's forces
     lvtg-sim-eval --env.task=fragile_grasp --policy.path=outputs/train/act/checkpoints/last/pretrained_model \\
         --policy.device=cpu --output_path=eval_fragile.json
     ```
@@ -44,6 +45,8 @@ class SimEvalConfig:
     blind_value: float | None = None  # the blind constant; None = tuned on `blind_tune_episodes` seeds
     blind_tune_episodes: int = 30
     output_path: str | None = None  # write the metrics (and per-episode results) as JSON here
+    # Write every control step (action, state, pad normal and shear forces, events) as JSON Lines here.
+    trace_path: str | None = None
     # Diagnostic of the expert: its touch readings refreshed only every N control steps (what a policy
     # running open-loop chunks of N actions sees); 1 = the plain expert.
     touch_refresh_steps: int = 1
@@ -90,8 +93,9 @@ class SimEvalConfig:
         return ["policy"]
 
 
-def evaluate_policy(cfg: SimEvalConfig, seeds) -> list:
-    """Roll a trained LeRobot policy out in the env, the way `lerobot-eval` does, keeping the sim's events."""
+def evaluate_policy(cfg: SimEvalConfig, seeds, trace: list[dict] | None = None) -> list:
+    """Roll a trained LeRobot policy out in the env, the way `lerobot-eval` does, keeping the sim's events;
+    with `trace` (a list), every step's `lerobot_lvtg.sim.trace.step_record` is appended to it."""
     import torch
     from lerobot.envs.factory import make_env_pre_post_processors
     from lerobot.envs.utils import preprocess_observation
@@ -99,6 +103,7 @@ def evaluate_policy(cfg: SimEvalConfig, seeds) -> list:
 
     from lerobot_lvtg.sim.env import LVTGSimEnv
     from lerobot_lvtg.sim.rollout import EpisodeResult
+    from lerobot_lvtg.sim.trace import step_record
 
     weights = Path(cfg.policy.pretrained_path) / "model.safetensors"
     if weights.parent.is_dir():
@@ -127,8 +132,10 @@ def evaluate_policy(cfg: SimEvalConfig, seeds) -> list:
                 observation = pre(env_pre(observation))
                 with torch.inference_mode():
                     action = policy.select_action(observation)
-                action = env_post({"action": post(action)})["action"]
-                obs, _, terminated, truncated, info = env.step(action.squeeze(0).cpu().numpy())
+                action = env_post({"action": post(action)})["action"].squeeze(0).cpu().numpy()
+                obs, _, terminated, truncated, info = env.step(action)
+                if trace is not None:
+                    trace.append(step_record(seed, action, obs, info, env))
                 if terminated or truncated:
                     break
             results.append(EpisodeResult.from_info(seed, info, env.sim_task.params))
@@ -139,11 +146,13 @@ def evaluate_policy(cfg: SimEvalConfig, seeds) -> list:
 
 def run(cfg: SimEvalConfig) -> dict:
     from lerobot_lvtg.sim.rollout import run_episodes, tune_blind
+    from lerobot_lvtg.sim.trace import write_trace
 
     seeds = range(cfg.seed, cfg.seed + cfg.n_episodes)
     extra = {}
+    trace = [] if cfg.trace_path else None
     if cfg.controller == "policy":
-        results = evaluate_policy(cfg, seeds)
+        results = evaluate_policy(cfg, seeds, trace)
         name = f"policy ({cfg.policy.type})"
     elif cfg.controller == "expert":
         settings, details = {}, []
@@ -159,7 +168,12 @@ def run(cfg: SimEvalConfig) -> dict:
                 details.append("no touch centring")
         extra.update({f"expert_{k}": v for k, v in settings.items()})
         results = run_episodes(
-            cfg.env.task, "expert", seeds, touch_refresh_steps=cfg.touch_refresh_steps, **settings
+            cfg.env.task,
+            "expert",
+            seeds,
+            touch_refresh_steps=cfg.touch_refresh_steps,
+            trace=trace,
+            **settings,
         )
         name = f"expert ({', '.join(details) or 'touch'})"
     else:
@@ -169,7 +183,7 @@ def run(cfg: SimEvalConfig) -> dict:
             value, rates = tune_blind(cfg.env.task, tune)
             extra["blind_tuning"] = {str(k): v for k, v in rates.items()}
         extra["blind_value"] = value
-        results = run_episodes(cfg.env.task, "blind", seeds, blind_value=value)
+        results = run_episodes(cfg.env.task, "blind", seeds, blind_value=value, trace=trace)
         name = f"blind ({value * 1000:.1f} mm)"
     metrics = {"task": cfg.env.task, "controller": cfg.controller, **episode_metrics(results), **extra}
     print(f"lvtg_sim task {cfg.env.task!r}, seeds {cfg.seed}..{cfg.seed + cfg.n_episodes - 1}")
@@ -178,6 +192,8 @@ def run(cfg: SimEvalConfig) -> dict:
         out = Path(cfg.output_path)
         payload = {**metrics, "per_episode": [asdict(r) for r in results]}
         write_json_atomic(out, payload, default=float)  # NaN (no successful episode) is written as null
+    if trace is not None:
+        write_trace(cfg.trace_path, trace)
     return metrics
 
 

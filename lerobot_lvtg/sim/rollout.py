@@ -9,6 +9,7 @@ import numpy as np
 from lerobot_lvtg.sim.constants import SIM_FPS
 from lerobot_lvtg.sim.env import LVTGSimEnv
 from lerobot_lvtg.sim.experts import BLIND, make_blind, make_expert
+from lerobot_lvtg.sim.trace import step_record
 
 
 @dataclass
@@ -61,9 +62,10 @@ def make_controller(
 
 
 def run_episode(env: LVTGSimEnv, controller: str, seed: int, blind_value: float | None = None,
-                record: bool = False, touch_refresh_steps: int = 1,
+                record: bool = False, touch_refresh_steps: int = 1, trace: list[dict] | None = None,
                 **expert_settings) -> tuple[EpisodeResult, dict | None]:  # fmt: skip
-    """Run one scripted episode; with `record`, also return the frames (observation before each action).
+    """Run one scripted episode; with `record`, also return the frames (observation before each action);
+    with `trace` (a list), append every step's `step_record` to it.
 
     `touch_refresh_steps` > 1 runs the expert with stale touch (`lerobot_lvtg.sim.experts.StaleTouch`);
     `expert_settings` (`position_error`, `centre_by_touch`) go to `make_expert`.
@@ -82,6 +84,8 @@ def run_episode(env: LVTGSimEnv, controller: str, seed: int, blind_value: float 
             actions.append(np.asarray(action, np.float32))
             pixels.append(obs.get("pixels", {}))
         obs, _, terminated, truncated, info = env.step(action)
+        if trace is not None:
+            trace.append(step_record(seed, action, obs, info, env))
         if terminated or truncated:
             break
     result = EpisodeResult.from_info(seed, info, env.sim_task.params)
@@ -99,9 +103,11 @@ def run_episodes(
     seeds,
     blind_value: float | None = None,
     touch_refresh_steps: int = 1,
+    trace: list[dict] | None = None,
     **expert_settings,
 ) -> list[EpisodeResult]:
-    """Outcomes of a controller over seeds, without rendering (state-only env: fast)."""
+    """Outcomes of a controller over seeds, without rendering (state-only env: fast); with `trace` (a
+    list), every step's `lerobot_lvtg.sim.trace.step_record` is appended to it."""
     env = LVTGSimEnv(task, obs_type="agent_pos")
     try:
         episodes = (
@@ -111,6 +117,7 @@ def run_episodes(
                 int(s),
                 blind_value,
                 touch_refresh_steps=touch_refresh_steps,
+                trace=trace,
                 **expert_settings,
             )
             for s in seeds
