@@ -17,6 +17,7 @@ Whatever it shows is reported as is.
 """
 
 import argparse
+import json
 import os
 import sys
 import tempfile
@@ -85,6 +86,11 @@ def main() -> None:
         nargs="*",
         help="action dims left out of the ensembling (none: all ensembled)",
     )
+    ap.add_argument(
+        "--action_loss_weights",
+        type=json.loads,
+        help='L1 weights by action name, JSON: {"gripper": 4.0}; {}: none',
+    )
     ap.add_argument("--trainer", choices=("lvtg-train", "lerobot-train"))
     ap.add_argument(
         "--execution_modes", nargs="*", help="e.g. ensemble:0.01 steps:1 steps:5 (final policies)"
@@ -104,7 +110,7 @@ def main() -> None:
     overridden = False
     for key in ("demos", "heldout_demos", "pretrain_steps", "train_steps", "eval_episodes", "curve_points",
                 "curve_episodes", "execution_episodes", "chunk_size", "n_action_steps", "variants",
-                "relative_action_joints", "reactive_action_joints", "trainer", "execution_modes",
+                "relative_action_joints", "reactive_action_joints", "action_loss_weights", "trainer", "execution_modes",
                 "execution_variants"):  # fmt: skip
         if getattr(args, key) is not None:
             p[key] = getattr(args, key)

@@ -107,6 +107,7 @@ class ProtocolBudget:
         relative_action_joints: `act_lvtg`'s state-relative action dimensions, by name ([] = absolute).
         reactive_action_joints: Action dimensions that skip the temporal ensembling and act on the newest
             chunk alone ([] = every dimension ensembled, ACT's way).
+        action_loss_weights: Weights of ACT's L1 loss per action dimension, by name ({} = unweighted).
         trainer: "lvtg-train" (LeRobot's training with the dataset decoded once into memory) or
             "lerobot-train".
         curve_points: Checkpoints per policy on the learning curve (evenly spaced; the last is the final
@@ -145,6 +146,7 @@ class ProtocolBudget:
     n_action_steps: int = 1
     relative_action_joints: list[str] = field(default_factory=lambda: ["gripper"])
     reactive_action_joints: list[str] = field(default_factory=lambda: ["gripper"])
+    action_loss_weights: dict[str, float] = field(default_factory=lambda: {"gripper": 4.0})
     trainer: str = "lvtg-train"
     curve_points: int = 1
     curve_episodes: int = 20
@@ -212,6 +214,7 @@ class ProtocolBudget:
             # JSON lists: draccus reads a bare [gripper] only without a config file (not after --policy.path).
             f"--policy.relative_action_joints={json.dumps(self.relative_action_joints)}",
             f"--policy.reactive_action_joints={json.dumps(self.reactive_action_joints)}",
+            f"--policy.action_loss_weights={json.dumps(self.action_loss_weights)}",
         ]
 
 

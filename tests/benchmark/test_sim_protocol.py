@@ -34,6 +34,7 @@ def test_budget_policy_args_carry_execution_and_relative_targets():
     assert "--policy.temporal_ensemble_coeff=0.01" in args and "--policy.n_action_steps=1" in args
     assert '--policy.relative_action_joints=["gripper"]' in args
     assert '--policy.reactive_action_joints=["gripper"]' in args
+    assert '--policy.action_loss_weights={"gripper": 4.0}' in args
     open_loop = ProtocolBudget(
         temporal_ensemble_coeff=None, n_action_steps=5, relative_action_joints=[], reactive_action_joints=[]
     )
