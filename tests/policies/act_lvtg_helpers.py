@@ -53,3 +53,16 @@ def random_batch(batch_size: int = 3, chunk: int = 5, seed: int = 0, spec: Synth
         ACTION: torch.randn(batch_size, chunk, 7, generator=g),
         "action_is_pad": torch.zeros(batch_size, chunk, dtype=torch.bool),
     }
+
+
+def unbatched_observation(meta, seed: int = 0) -> dict:
+    """One random robot observation with the features of a dataset's metadata: images in [0, 1] (C, H, W),
+    a small state, as a robot hands them to LeRobot's preprocessor."""
+    g = torch.Generator().manual_seed(seed)
+    obs = {}
+    for key, ft in meta.features.items():
+        if ft["dtype"] in ("image", "video"):
+            h, w, c = ft["shape"]
+            obs[key] = torch.rand(c, h, w, generator=g)
+    obs[OBS_STATE] = torch.randn(meta.features[OBS_STATE]["shape"][0], generator=g) * 0.05
+    return obs

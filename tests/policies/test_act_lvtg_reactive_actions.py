@@ -2,10 +2,10 @@
 
 import pytest
 import torch
+from act_lvtg_helpers import unbatched_observation
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 from lerobot.policies.factory import make_policy, make_pre_post_processors
-from lerobot.utils.constants import OBS_STATE
 from tiny_act import TINY_ACT
 
 from lerobot_lvtg.datasets.synthetic import JOINT_NAMES
@@ -18,20 +18,6 @@ ENSEMBLED = {"chunk_size": 4, "n_action_steps": 1, "temporal_ensemble_coeff": 0.
 def _policy(meta, **overrides):
     cfg = ACTLVTGConfig(**{**TINY_ACT, **ENSEMBLED, **overrides})
     return make_policy(cfg, ds_meta=meta), cfg
-
-
-def _observations(meta, n):
-    g = torch.Generator().manual_seed(0)
-    frames = []
-    for _ in range(n):
-        obs = {}
-        for key, ft in meta.features.items():
-            if ft["dtype"] in ("image", "video"):
-                h, w, c = ft["shape"]
-                obs[key] = torch.rand(c, h, w, generator=g)
-        obs[OBS_STATE] = torch.randn(meta.features[OBS_STATE]["shape"][0], generator=g) * 0.05
-        frames.append(obs)
-    return frames
 
 
 def test_reactive_joints_take_the_newest_chunk_and_the_rest_lerobots_ensemble(synthetic_dataset, tmp_path):
@@ -50,7 +36,7 @@ def test_reactive_joints_take_the_newest_chunk_and_the_rest_lerobots_ensemble(sy
     plain.reset(), reactive.reset()
     others = [i for i in range(len(JOINT_NAMES)) if i != grip]
     ensemble_differs = []
-    for obs in _observations(meta, 6):
+    for obs in (unbatched_observation(meta, seed) for seed in range(6)):
         batch = pre(obs)
         newest = reactive.predict_action_chunk(batch)[:, 0]
         ensembled = plain.select_action(batch)  # LeRobot's ACT temporal ensembling

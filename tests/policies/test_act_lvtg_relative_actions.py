@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import torch
+from act_lvtg_helpers import unbatched_observation
 from lerobot.configs.types import NormalizationMode
 from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 from lerobot.policies.factory import make_policy, make_pre_post_processors
@@ -94,24 +95,13 @@ def test_policy_statistics_come_from_the_dataset_episodes(synthetic_dataset):
     torch.testing.assert_close(policy.relative_actions.offset_std, torch.tensor(std, dtype=torch.float32))
 
 
-def _observation(meta, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    obs = {}
-    for key, ft in meta.features.items():
-        if ft["dtype"] in ("image", "video"):
-            h, w, c = ft["shape"]
-            obs[key] = torch.rand(c, h, w, generator=g)
-    obs[OBS_STATE] = torch.randn(meta.features[OBS_STATE]["shape"][0], generator=g) * 0.05
-    return obs
-
-
 def test_a_zero_offset_prediction_holds_the_current_state(synthetic_dataset):
     """If the network predicts a standardised offset of 0, the robot receives state + mean offset of step k:
     the policy's output (after LeRobot's postprocessor) is an absolute target anchored at the chunk's start."""
     policy, pre, post, meta = _relative_policy(synthetic_dataset)
     policy.eval()
     grip = JOINT_NAMES.index("gripper")
-    obs = _observation(meta)
+    obs = unbatched_observation(meta)
     batch = pre(obs)
     original = policy.model.forward
 
@@ -134,7 +124,7 @@ def test_a_zero_offset_prediction_holds_the_current_state(synthetic_dataset):
 def test_training_loss_is_on_standardised_offsets(synthetic_dataset):
     policy, pre, _, meta = _relative_policy(synthetic_dataset, use_vae=False)
     policy.train()
-    batch = pre(_observation(meta, seed=1))
+    batch = pre(unbatched_observation(meta, seed=1))
     batch[ACTION] = torch.randn(1, 4, 7, generator=torch.Generator().manual_seed(3))  # normalised targets
     batch["action_is_pad"] = torch.zeros(1, 4, dtype=torch.bool)
     torch.manual_seed(0)
@@ -153,7 +143,7 @@ def test_relative_codec_survives_a_checkpoint_round_trip(synthetic_dataset, tmp_
     loaded = ACTLVTGPolicy.from_pretrained(tmp_path)
     for name, buffer in policy.relative_actions.named_buffers():
         torch.testing.assert_close(getattr(loaded.relative_actions, name), buffer)
-    batch = pre(_observation(meta, seed=2))
+    batch = pre(unbatched_observation(meta, seed=2))
     policy.eval()
     loaded.eval()
     torch.testing.assert_close(loaded.predict_action_chunk(batch), policy.predict_action_chunk(batch))
@@ -171,7 +161,7 @@ def test_action_loss_weights_weigh_acts_l1_per_dimension(synthetic_dataset, use_
     expected_weights[grip] = 4.0
     torch.testing.assert_close(policy.loss_weights, expected_weights)
     policy.train()
-    batch = pre(_observation(meta, seed=4))
+    batch = pre(unbatched_observation(meta, seed=4))
     batch[ACTION] = torch.randn(1, 4, 7, generator=torch.Generator().manual_seed(5))
     batch["action_is_pad"] = torch.tensor([[False, False, False, True]])
     torch.manual_seed(0)
