@@ -91,6 +91,12 @@ def main() -> None:
         type=json.loads,
         help='L1 weights by action name, JSON: {"gripper": 4.0}; {}: none',
     )
+    ap.add_argument(
+        "--demo_action_noise",
+        type=json.loads,
+        help='noise std (m) on the commands the demo expert executes, JSON: {"hand_x": 0.003}; {}: none',
+    )
+    ap.add_argument("--demo_action_noise_correlation", type=float, help="AR(1) coefficient of that noise")
     ap.add_argument("--trainer", choices=("lvtg-train", "lerobot-train"))
     ap.add_argument(
         "--execution_modes", nargs="*", help="e.g. ensemble:0.01 steps:1 steps:5 (final policies)"
@@ -111,7 +117,7 @@ def main() -> None:
     for key in ("demos", "heldout_demos", "pretrain_steps", "train_steps", "eval_episodes", "curve_points",
                 "curve_episodes", "execution_episodes", "chunk_size", "n_action_steps", "variants",
                 "relative_action_joints", "reactive_action_joints", "action_loss_weights", "trainer", "execution_modes",
-                "execution_variants"):  # fmt: skip
+                "execution_variants", "demo_action_noise", "demo_action_noise_correlation"):  # fmt: skip
         if getattr(args, key) is not None:
             p[key] = getattr(args, key)
             overridden = True

@@ -92,6 +92,10 @@ class ProtocolBudget:
         variants: `act_lvtg` tactile modes to train, from `VARIANTS`.
         batch_size: Policy batch size.
         heldout_demos: Extra expert demos per task and seed, never trained on, for the offline action error.
+        demo_action_noise: `lvtg-sim-generate --action_noise_std` of the training demos: noise (m, per
+            action name) on the commands the expert executes, never on those it records ({} = none). The
+            held-out demos are always clean, so the offline error is measured on the expert's own states.
+        demo_action_noise_correlation: `lvtg-sim-generate --action_noise_correlation`.
         pretrain_batch_size: Encoder batch size (in-batch negatives + 1).
         pretrain_lr: Encoder learning rate (AdamW, linear warm-up over min(100, steps / 10) steps).
         blind_tune_episodes: Episodes per candidate when tuning the blind constant; None = max(10,
@@ -135,6 +139,8 @@ class ProtocolBudget:
     variants: list[str] = field(default_factory=lambda: list(VARIANTS))
     batch_size: int = 8
     heldout_demos: int = 10
+    demo_action_noise: dict[str, float] = field(default_factory=dict)
+    demo_action_noise_correlation: float = 0.8
     pretrain_batch_size: int = 32
     pretrain_lr: float = 1e-3
     blind_tune_episodes: int | None = None
@@ -305,25 +311,32 @@ def run_task_seed(
         return path if budget.reuse else None
 
     root = work / f"{task}_s{seed}"
-    ds = root / "demos"
-    repo = f"local/sim_{task}_s{seed}"
+    ds, heldout_ds = root / "demos", root / "heldout_demos"
+    repo, heldout_repo = f"local/sim_{task}_s{seed}", f"local/sim_{task}_s{seed}_heldout"
     timings = {}
-    say(
-        f"[{task} seed {seed}] lvtg-sim-generate: {budget.demos} + {budget.heldout_demos} held-out expert demos"
-    )
+    noisy = " with executed-command noise" if budget.demo_action_noise else ""
+    say(f"[{task} seed {seed}] lvtg-sim-generate: {budget.demos} expert demos{noisy}")
     timings["generate"] = run_command(_py("lerobot_lvtg.scripts.lvtg_sim_generate") + [
         f"--env.task={task}", f"--dataset.repo_id={repo}", f"--dataset.root={ds}",
-        f"--dataset.num_episodes={budget.demos + budget.heldout_demos}", f"--seed={seed * 100_000}",
+        f"--dataset.num_episodes={budget.demos}", f"--seed={seed * 100_000}",
         f"--num_workers={budget.generate_workers}",
+        f"--action_noise_std={json.dumps(budget.demo_action_noise)}",
+        f"--action_noise_correlation={budget.demo_action_noise_correlation}",
     ], log, reuse=reused(ds / "meta" / "info.json"))  # fmt: skip
-    train_episodes = "--dataset.episodes=[" + ",".join(str(e) for e in range(budget.demos)) + "]"
-    heldout = list(range(budget.demos, budget.demos + budget.heldout_demos))
+    # The held-out demos continue the training demos' seeds, and are clean: the expert's own states.
+    say(f"[{task} seed {seed}] lvtg-sim-generate: {budget.heldout_demos} held-out expert demos")
+    timings["generate_heldout"] = run_command(_py("lerobot_lvtg.scripts.lvtg_sim_generate") + [
+        f"--env.task={task}", f"--dataset.repo_id={heldout_repo}", f"--dataset.root={heldout_ds}",
+        f"--dataset.num_episodes={budget.heldout_demos}", f"--seed={seed * 100_000 + budget.demos}",
+        f"--num_workers={min(budget.generate_workers, budget.heldout_demos)}",
+    ], log, reuse=reused(heldout_ds / "meta" / "info.json"))  # fmt: skip
+    heldout = list(range(budget.heldout_demos))
     encoder = None
     if any(v.startswith("pretrained") for v in budget.variants):
         enc_dir = root / "encoder"
         say(f"[{task} seed {seed}] lvtg-pretrain: {budget.pretrain_steps} encoder steps")
         timings["pretrain"] = run_command(_py("lerobot_lvtg.scripts.lvtg_pretrain") + [
-            f"--dataset.repo_id={repo}", f"--dataset.root={ds}", train_episodes, f"--output_dir={enc_dir}",
+            f"--dataset.repo_id={repo}", f"--dataset.root={ds}", f"--output_dir={enc_dir}",
             f"--steps={budget.pretrain_steps}", f"--batch_size={budget.pretrain_batch_size}", "--num_workers=0",
             f"--save_freq={budget.pretrain_steps}", "--encoder.state_dim=4", "--encoder.embed_dim=64",
             f"--optimizer.lr={budget.pretrain_lr}", "--scheduler.type=constant_with_warmup",
@@ -353,7 +366,7 @@ def run_task_seed(
         stage_times[f"train_{variant}"] = run_command(_py(TRAINERS[budget.trainer]) + [
             "--policy.type=act_lvtg", *VARIANT_ARGS[variant], f"--policy.device={budget.device}",
             *budget.policy_args(), *extra,
-            f"--dataset.repo_id={repo}", f"--dataset.root={ds}", train_episodes, "--num_workers=0",
+            f"--dataset.repo_id={repo}", f"--dataset.root={ds}", "--num_workers=0",
             f"--batch_size={budget.batch_size}", f"--steps={budget.train_steps}",
             f"--save_freq={every}", f"--log_freq={max(1, budget.train_steps // 10)}",
             "--wandb.enable=false", f"--seed={seed}", f"--output_dir={out}",
@@ -372,7 +385,7 @@ def run_task_seed(
             with offline_lock:
                 if (n_threads := threads()) is not None:  # process-wide: safe under the lock, the only
                     torch.set_num_threads(n_threads)  # in-process torch work
-                offline_step = evaluate_policy_offline(checkpoint, repo, ds, heldout)
+                offline_step = evaluate_policy_offline(checkpoint, heldout_repo, heldout_ds, heldout)
             stage_times[f"offline_{variant}_{step}"] = time.perf_counter() - t0
             metrics_file = root / f"eval_{variant}_{step}.json"
             say(f"[{task} seed {seed}] {variant} step {step}: lvtg-sim-eval, {episodes} episodes")

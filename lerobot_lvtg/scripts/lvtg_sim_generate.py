@@ -28,6 +28,7 @@ from lerobot.configs import parser
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 from lerobot.utils.utils import init_logging
 
+from lerobot_lvtg.sim.action_noise import ActionNoise
 from lerobot_lvtg.sim.configuration_lvtg_sim import LVTGSimEnvConfig
 from lerobot_lvtg.sim.constants import SIM_FPS, STATE_NAMES
 from lerobot_lvtg.utils.errors import OutputExistsError, UsageError, command
@@ -59,6 +60,10 @@ class SimGenerateConfig:
     seed: int = 0  # episode i uses seed + i
     num_workers: int = 2  # processes, each simulating and writing a shard
     only_successful: bool = False  # drop failed episodes (the expert rarely fails)
+    # Noise added to the executed commands, never to the recorded ones (DART-style demos that show how to
+    # recover from drift), std in m per action name, e.g. '{"hand_x": 0.003, "gripper": 0.0001}'; {} = none.
+    action_noise_std: dict[str, float] = field(default_factory=dict)
+    action_noise_correlation: float = 0.8  # AR(1) coefficient of that noise per control step
     overwrite: bool = False  # replace an existing dataset at the root (once the new one is complete)
 
     def __post_init__(self):
@@ -72,6 +77,12 @@ class SimGenerateConfig:
             raise ValueError("`env.obs_type` must be 'pixels_agent_pos' to write a dataset with images")
         if self.dataset.video:
             rgb_encoder(self.dataset.vcodec)  # refuses a codec LeRobot does not know or this machine lacks
+        self.action_noise()  # refuses unknown action names, negative stds, a correlation outside [0, 1)
+
+    def action_noise(self) -> ActionNoise | None:
+        """The executed-command noise, or None without any."""
+        noise = ActionNoise(dict(self.action_noise_std), self.action_noise_correlation)
+        return noise if noise.scale.any() else None
 
 
 def rgb_encoder(vcodec: str):
@@ -123,7 +134,14 @@ def write_shard(shard: dict, progress=None) -> list[dict]:
     outcomes = []
     try:
         for seed in shard["seeds"]:
-            result, frames = run_episode(env, shard["controller"], seed, shard["blind_value"], record=True)
+            result, frames = run_episode(
+                env,
+                shard["controller"],
+                seed,
+                shard["blind_value"],
+                record=True,
+                action_noise=shard["action_noise"],
+            )
             if progress is not None:
                 progress.put(1)
             if shard["only_successful"] and not result.success:
@@ -249,6 +267,7 @@ def generate(cfg: SimGenerateConfig) -> Path:
          "features": dataset_features(cfg.env, cfg.dataset.video), "video": cfg.dataset.video,
          "vcodec": cfg.dataset.vcodec,
          "controller": cfg.controller, "blind_value": blind_value, "only_successful": cfg.only_successful,
+         "action_noise": cfg.action_noise(),
          "task": task_class(cfg.env.task).description}
         for k in range(workers)
     ]  # fmt: skip

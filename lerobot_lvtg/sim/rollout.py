@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from lerobot_lvtg.sim.action_noise import ActionNoise
 from lerobot_lvtg.sim.constants import SIM_FPS
 from lerobot_lvtg.sim.env import LVTGSimEnv
 from lerobot_lvtg.sim.experts import BLIND, make_blind, make_expert
@@ -63,9 +64,13 @@ def make_controller(
 
 def run_episode(env: LVTGSimEnv, controller: str, seed: int, blind_value: float | None = None,
                 record: bool = False, touch_refresh_steps: int = 1, trace: list[dict] | None = None,
+                action_noise: ActionNoise | None = None,
                 **expert_settings) -> tuple[EpisodeResult, dict | None]:  # fmt: skip
     """Run one scripted episode; with `record`, also return the frames (observation before each action);
-    with `trace` (a list), append every step's `step_record` to it.
+    with `trace` (a list), append every step's `step_record` to it (with the executed action).
+
+    With `action_noise`, the env executes each command plus the episode's noise, and the frames record
+    the controller's own command (see `ActionNoise`).
 
     `touch_refresh_steps` > 1 runs the expert with stale touch (`lerobot_lvtg.sim.experts.StaleTouch`);
     `expert_settings` (`position_error`, `centre_by_touch`) go to `make_expert`.
@@ -76,6 +81,7 @@ def run_episode(env: LVTGSimEnv, controller: str, seed: int, blind_value: float 
     obs, info = env.reset(seed=seed)
     ctl = make_controller(env, controller, seed, blind_value, touch_refresh_steps, **expert_settings)
     ctl.reset()
+    noise = None if action_noise is None else action_noise.samples(seed)
     states, actions, pixels = [], [], []
     while True:
         action = ctl.act()
@@ -83,6 +89,8 @@ def run_episode(env: LVTGSimEnv, controller: str, seed: int, blind_value: float 
             states.append(obs["agent_pos"])
             actions.append(np.asarray(action, np.float32))
             pixels.append(obs.get("pixels", {}))
+        if noise is not None:
+            action = (action + next(noise)).astype(np.float32)
         obs, _, terminated, truncated, info = env.step(action)
         if trace is not None:
             trace.append(step_record(seed, action, obs, info, env))

@@ -120,12 +120,46 @@ def test_variants_run_concurrently_with_jobs_and_give_the_same_results(tmp_path,
     # With jobs=2 on 2 cores, both trainings (concurrent) are capped to one thread each; the scoring after
     # them gets one or, once the other variant is done, both; the demo generation and the baselines (before
     # and after the variants) are not capped.
-    assert calls[0] == ("lerobot_lvtg.scripts.lvtg_sim_generate", None)
-    assert len(calls) == 1 + 2 * (1 + 2) + 1 + 2  # generate, (train + 2 checkpoints) x 2, sweep, baselines
+    assert calls[:2] == [("lerobot_lvtg.scripts.lvtg_sim_generate", None)] * 2  # training, held-out demos
+    assert len(calls) == 2 + 2 * (1 + 2) + 1 + 2  # generate, (train + 2 checkpoints) x 2, sweep, baselines
     trainings = [t for m, t in calls if m.endswith("lvtg_train")]
     assert trainings == ([1, 1] if jobs == 2 else [None, None])
-    assert {t for _, t in calls[1:-2]} <= ({1, 2} if jobs == 2 else {None})
+    assert {t for _, t in calls[2:-2]} <= ({1, 2} if jobs == 2 else {None})
     assert [t for _, t in calls[-2:]] == [None, None]
+
+
+def test_demo_noise_goes_to_the_training_demos_only_and_the_offline_error_reads_clean_held_out_demos(
+    tmp_path, monkeypatch
+):
+    import lerobot_lvtg.benchmark.sim_protocol as protocol
+    import lerobot_lvtg.policies.act_lvtg.evaluation as evaluation
+    from lerobot_lvtg.benchmark.sim_protocol import run_task_seed
+
+    _fake_pipeline(monkeypatch, [], None)
+    commands, offline = [], []
+    recorded = protocol.run_command
+    monkeypatch.setattr(
+        protocol, "run_command", lambda cmd, *a, **k: commands.append(cmd) or recorded(cmd, *a, **k)
+    )
+    monkeypatch.setattr(evaluation, "evaluate_policy_offline", lambda *args: offline.append(args[1:]) or {})
+    noise = {"hand_x": 0.003, "gripper": 0.0001}
+    budget = ProtocolBudget(
+        demos=3, heldout_demos=2, train_steps=2, eval_episodes=1, tasks=["fragile_grasp"], variants=["raw"],
+        demo_action_noise=noise, demo_action_noise_correlation=0.5,
+    )  # fmt: skip
+    run_task_seed("fragile_grasp", 1, budget, tmp_path, tmp_path / "log")
+    generate = [dict(a[2:].split("=", 1) for a in c[3:]) for c in commands if c[2].endswith("sim_generate")]
+    train, heldout = generate
+    assert (train["dataset.num_episodes"], train["seed"]) == ("3", "100000")
+    assert json.loads(train["action_noise_std"]) == noise and train["action_noise_correlation"] == "0.5"
+    # The held-out seeds follow the training seeds, without noise; the policy is scored on them alone.
+    assert (heldout["dataset.num_episodes"], heldout["seed"]) == ("2", "100003")
+    assert "action_noise_std" not in heldout and heldout["dataset.root"] != train["dataset.root"]
+    assert offline == [(heldout["dataset.repo_id"], Path(heldout["dataset.root"]), [0, 1])]
+    (trained,) = [
+        dict(a[2:].split("=", 1) for a in c[3:] if "=" in a) for c in commands if c[2].endswith("lvtg_train")
+    ]
+    assert trained["dataset.root"] == train["dataset.root"] and "dataset.episodes" not in trained
 
 
 def test_core_share_gives_the_idle_cores_to_the_variants_still_running():

@@ -80,6 +80,15 @@ def test_unknown_codec_is_refused_before_anything_is_written(tmp_path, run_cli):
     assert tree_checksums(tmp_path) == before
 
 
+def test_unknown_noise_action_name_is_refused_before_anything_is_written(tmp_path, run_cli):
+    before = tree_checksums(tmp_path)
+    code, last, _ = run_cli(
+        main, f"--dataset.root={tmp_path / 'ds'}", '--action_noise_std={"z": 0.001}', *SMALL
+    )
+    assert code == 2 and "`action_noise_std`" in last and "'z'" in last and "hand_z" in last
+    assert tree_checksums(tmp_path) == before
+
+
 def _killed_run(root: Path, tmp_path: Path) -> None:
     """Start `lvtg-sim-generate --overwrite=true` on `root` and SIGKILL it once its temp folder exists."""
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "MUJOCO_GL": "osmesa"}
