@@ -43,15 +43,17 @@ PRESETS = {
     "smoke": {"demos": 4, "pretrain_steps": 4, "train_steps": 4, "eval_episodes": 2, "seeds": [0], "tasks": ["fragile_grasp"],
               "heldout_demos": 2, "curve_points": 2, "curve_episodes": 1},
     "small": {"demos": 20, "pretrain_steps": 200, "train_steps": 300, "eval_episodes": 20, "seeds": [0], "tasks": list(TASKS)},
-    # Two variants at a time, one torch thread each: more training steps per second on 2 cores.
+    # Two variants at a time, one torch thread each: more training steps per second on 2 cores. The demos'
+    # executed-command noise leaves the expert completing 39 of 40 (no noise across the jaws: y noise
+    # while gripping crushes the box).
     "cpu": {"demos": 40, "pretrain_steps": 600, "train_steps": 3000, "eval_episodes": 50, "seeds": [0],
             "tasks": ["fragile_grasp"], "curve_points": 3, "curve_episodes": 10,
             "execution_modes": ["ensemble:0.01"], "execution_episodes": 20, "execution_variants": ["raw"],
-            "jobs": 2},
+            "demo_action_noise": {"hand_x": 0.003, "hand_z": 0.003, "gripper": 0.00015}, "jobs": 2},
     # One task on one H100-class GPU in about 8 minutes (sim and rendering stay on the CPU cores): not yet run.
     "gpu": {"demos": 60, "pretrain_steps": 600, "train_steps": 4000, "eval_episodes": 50, "seeds": [0],
             "tasks": ["fragile_grasp"], "batch_size": 32, "pretrain_batch_size": 64, "device": "cuda",
-            "generate_workers": 8},
+            "demo_action_noise": {"hand_x": 0.003, "hand_z": 0.003, "gripper": 0.00015}, "generate_workers": 8},
     "full": {"demos": 200, "pretrain_steps": 3000, "train_steps": 20000, "eval_episodes": 50, "seeds": [0, 1, 2],
                  "tasks": list(TASKS)},
 }  # fmt: skip

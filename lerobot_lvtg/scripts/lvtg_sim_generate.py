@@ -7,7 +7,8 @@ PNG encoding run in parallel too), and LeRobot's `aggregate_datasets` merges the
 camera is stored as video, the tactile frames losslessly as PNG images (AV1 would smear gel contact), and
 the sim fingers' calibration is stored with the dataset (`meta/lvtg_calibration/`), as a recorded dataset
 would carry its fingers' calibration. Per-episode outcomes and hidden parameters go to
-`meta/lvtg_sim_episodes.jsonl`.
+`meta/lvtg_sim_episodes.jsonl`. With `--action_noise_std`, the controller's commands are executed with
+correlated noise while the dataset records the commands themselves: demonstrations of how to recover.
 
 Example:
     ```shell
