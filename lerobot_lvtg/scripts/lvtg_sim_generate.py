@@ -292,7 +292,11 @@ def generate(cfg: SimGenerateConfig) -> Path:
             )  # fmt: skip
         cams = {f: sim_finger_calibration(f.split("_")[1]) for f in ("tactile_left", "tactile_right")}
         save_dataset_calibrations(final, cams, representations=dict.fromkeys(cams, cfg.env.tactile))
-        lines = "".join(json.dumps({"episode_index": i, **o}) + "\n" for i, o in enumerate(outcomes))
+        # Each episode says how it was made: which controller, and the noise its commands were executed with.
+        noise = cfg.action_noise()
+        made = {"controller": cfg.controller, "action_noise_std": noise.std if noise else {},
+                "action_noise_correlation": noise.correlation if noise else None}  # fmt: skip
+        lines = "".join(json.dumps({"episode_index": i, **o, **made}) + "\n" for i, o in enumerate(outcomes))
         (final / "meta" / "lvtg_sim_episodes.jsonl").write_text(lines)
         if root.exists():  # another run may have written it meanwhile
             check_output_root(root, cfg.overwrite)

@@ -1,6 +1,8 @@
 """Executed-command noise of the scripted demonstrators: the env executes command + noise, the data records
 the command."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -84,7 +86,16 @@ def test_generated_dataset_records_the_commands_of_the_noisy_episode(tmp_path):
         action_noise_std=std, action_noise_correlation=0.7,
     )  # fmt: skip
     cfg.dataset.root, cfg.dataset.repo_id, cfg.dataset.num_episodes = str(tmp_path / "ds"), "local/noisy", 1
-    dataset = LeRobotDataset("local/noisy", root=generate(cfg))
+    root = generate(cfg)
+    dataset = LeRobotDataset("local/noisy", root=root)
+    (made,) = [
+        json.loads(line) for line in (root / "meta" / "lvtg_sim_episodes.jsonl").read_text().splitlines()
+    ]
+    assert (made["controller"], made["action_noise_std"], made["action_noise_correlation"]) == (
+        "expert",
+        std,
+        0.7,
+    )
     env = LVTGSimEnv("fragile_grasp", obs_type="agent_pos")
     try:
         _, frames = run_episode(env, "expert", 21, record=True, action_noise=ActionNoise(std, 0.7))
