@@ -328,7 +328,7 @@ def run_task_seed(
     timings["generate_heldout"] = run_command(_py("lerobot_lvtg.scripts.lvtg_sim_generate") + [
         f"--env.task={task}", f"--dataset.repo_id={heldout_repo}", f"--dataset.root={heldout_ds}",
         f"--dataset.num_episodes={budget.heldout_demos}", f"--seed={seed * 100_000 + budget.demos}",
-        f"--num_workers={min(budget.generate_workers, budget.heldout_demos)}",
+        f"--num_workers={budget.generate_workers}",
     ], log, reuse=reused(heldout_ds / "meta" / "info.json"))  # fmt: skip
     heldout = list(range(budget.heldout_demos))
     encoder = None

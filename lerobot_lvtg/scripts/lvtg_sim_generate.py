@@ -256,6 +256,7 @@ def generate(cfg: SimGenerateConfig) -> Path:
     env_kwargs.pop("max_episode_steps")
     n = cfg.dataset.num_episodes
     workers = min(cfg.num_workers, n)
+    noise = cfg.action_noise()
     # Written into a staging folder beside the target and renamed at the end: a crash leaves no half dataset.
     # The old dataset (with --overwrite) is replaced only once the new one is complete.
     stage = StagedDir(root, replace=True)
@@ -268,7 +269,7 @@ def generate(cfg: SimGenerateConfig) -> Path:
          "features": dataset_features(cfg.env, cfg.dataset.video), "video": cfg.dataset.video,
          "vcodec": cfg.dataset.vcodec,
          "controller": cfg.controller, "blind_value": blind_value, "only_successful": cfg.only_successful,
-         "action_noise": cfg.action_noise(),
+         "action_noise": noise,
          "task": task_class(cfg.env.task).description}
         for k in range(workers)
     ]  # fmt: skip
@@ -293,7 +294,6 @@ def generate(cfg: SimGenerateConfig) -> Path:
         cams = {f: sim_finger_calibration(f.split("_")[1]) for f in ("tactile_left", "tactile_right")}
         save_dataset_calibrations(final, cams, representations=dict.fromkeys(cams, cfg.env.tactile))
         # Each episode says how it was made: which controller, and the noise its commands were executed with.
-        noise = cfg.action_noise()
         made = {"controller": cfg.controller, "action_noise_std": noise.std if noise else {},
                 "action_noise_correlation": noise.correlation if noise else None}  # fmt: skip
         lines = "".join(json.dumps({"episode_index": i, **o, **made}) + "\n" for i, o in enumerate(outcomes))
