@@ -82,7 +82,8 @@ def main() -> None:
                 "curve_episodes", "execution_episodes", "chunk_size", "n_action_steps", "jobs"):  # fmt: skip
         ap.add_argument(f"--{key}", type=int, help="override the preset's value")
     ap.add_argument("--temporal_ensemble_coeff", type=float, help="ACT's ensembling coefficient; -1 = off")
-    ap.add_argument("--relative_action_joints", nargs="*", help="state-relative action dims (none: absolute)")
+    ap.add_argument("--relative_action_joints", nargs="*", help="relative action dims (none: absolute)")
+    ap.add_argument("--relative_action_anchor", choices=("state", "previous_action"), help="their anchor")
     ap.add_argument(
         "--reactive_action_joints",
         nargs="*",
@@ -118,7 +119,7 @@ def main() -> None:
     overridden = False
     for key in ("demos", "heldout_demos", "pretrain_steps", "train_steps", "eval_episodes", "curve_points",
                 "curve_episodes", "execution_episodes", "chunk_size", "n_action_steps", "variants",
-                "relative_action_joints", "reactive_action_joints", "action_loss_weights", "trainer", "execution_modes",
+                "relative_action_joints", "relative_action_anchor", "reactive_action_joints", "action_loss_weights", "trainer", "execution_modes",
                 "execution_variants", "demo_action_noise", "demo_action_noise_correlation"):  # fmt: skip
         if getattr(args, key) is not None:
             p[key] = getattr(args, key)

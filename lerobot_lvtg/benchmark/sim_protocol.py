@@ -108,7 +108,9 @@ class ProtocolBudget:
             with the earlier chunks' predictions for this step); None executes `n_action_steps` open loop.
         chunk_size: Actions ACT predicts per chunk (the horizon of its L1 loss and of the ensembling).
         n_action_steps: Actions executed per chunk when not ensembling (1 when ensembling).
-        relative_action_joints: `act_lvtg`'s state-relative action dimensions, by name ([] = absolute).
+        relative_action_joints: `act_lvtg`'s relative action dimensions, by name ([] = absolute).
+        relative_action_anchor: What they are offsets from: "state" (at the chunk's start) or
+            "previous_action" (the command one control step before).
         reactive_action_joints: Action dimensions that skip the temporal ensembling and act on the newest
             chunk alone ([] = every dimension ensembled, ACT's way).
         action_loss_weights: Weights of ACT's L1 loss per action dimension, by name ({} = unweighted).
@@ -151,6 +153,7 @@ class ProtocolBudget:
     chunk_size: int = 20
     n_action_steps: int = 1
     relative_action_joints: list[str] = field(default_factory=lambda: ["gripper"])
+    relative_action_anchor: str = "state"
     reactive_action_joints: list[str] = field(default_factory=lambda: ["gripper"])
     action_loss_weights: dict[str, float] = field(default_factory=lambda: {"gripper": 4.0})
     trainer: str = "lvtg-train"
@@ -173,6 +176,16 @@ class ProtocolBudget:
                 "`reactive_action_joints` act on a fresh chunk every step, which needs temporal ensembling: "
                 "set `temporal_ensemble_coeff` or `reactive_action_joints=[]`."
             )
+        # The policy's own list (imported here: this module stays free of torch at import).
+        from lerobot_lvtg.policies.act_lvtg.configuration_act_lvtg import RELATIVE_ACTION_ANCHORS
+
+        if self.relative_action_anchor not in RELATIVE_ACTION_ANCHORS:
+            raise ValueError(
+                f"`relative_action_anchor` must be one of {list(RELATIVE_ACTION_ANCHORS)}; "
+                f"got {self.relative_action_anchor!r}."
+            )
+        if self.relative_action_anchor != "state" and not self.relative_action_joints:
+            raise ValueError("`relative_action_anchor='previous_action'` needs `relative_action_joints`.")
         if self.execution_episodes is not None and self.execution_episodes < 1:
             raise ValueError(f"`execution_episodes` must be >= 1; got {self.execution_episodes}.")
         if self.curve_points < 1 or self.train_steps % self.curve_points:
@@ -219,6 +232,7 @@ class ProtocolBudget:
             f"--policy.n_action_steps={self.n_action_steps}",
             # JSON lists: draccus reads a bare [gripper] only without a config file (not after --policy.path).
             f"--policy.relative_action_joints={json.dumps(self.relative_action_joints)}",
+            f"--policy.relative_action_anchor={self.relative_action_anchor}",
             f"--policy.reactive_action_joints={json.dumps(self.reactive_action_joints)}",
             f"--policy.action_loss_weights={json.dumps(self.action_loss_weights)}",
         ]

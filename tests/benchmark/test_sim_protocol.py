@@ -173,3 +173,13 @@ def test_core_share_gives_the_idle_cores_to_the_variants_still_running():
     assert share.threads() == 2  # the last one alone
     assert CoreShare(cores=16, jobs=2, variants=2).threads() == 8
     assert CoreShare(cores=2, jobs=1, variants=3).threads() is None
+
+
+def test_budget_passes_the_relative_action_anchor_and_checks_it():
+    anchored = ProtocolBudget(relative_action_anchor="previous_action")
+    assert "--policy.relative_action_anchor=previous_action" in anchored.policy_args()
+    assert "--policy.relative_action_anchor=state" in ProtocolBudget().policy_args()
+    with pytest.raises(ValueError, match="`relative_action_anchor` must be one of"):
+        ProtocolBudget(relative_action_anchor="chunk_start")
+    with pytest.raises(ValueError, match="needs `relative_action_joints`"):
+        ProtocolBudget(relative_action_anchor="previous_action", relative_action_joints=[])

@@ -12,7 +12,7 @@ from tiny_act import TINY_ACT
 
 from lerobot_lvtg.datasets.synthetic import JOINT_NAMES
 from lerobot_lvtg.policies.act_lvtg.configuration_act_lvtg import ACTLVTGConfig
-from lerobot_lvtg.policies.act_lvtg.modeling_act_lvtg import ACTLVTGPolicy
+from lerobot_lvtg.policies.act_lvtg.modeling_act_lvtg import ACTLVTGPolicy, split_previous_action
 from lerobot_lvtg.policies.act_lvtg.relative_actions import (
     RelativeActionCodec,
     offset_statistics,
@@ -67,19 +67,26 @@ def test_codec_encodes_offsets_from_the_chunk_start_and_inverts(mode):
     raw_actions = torch.randn(4, 3, 2, generator=g)
     raw_state = torch.randn(4, 2, generator=g)
     a_n, s_n = normalise(raw_actions, action_stats), normalise(raw_state, state_stats)
-    encoded = codec.encode(a_n, s_n)
+    encoded = codec.encode(a_n, codec.anchor(s_n))
     expected = (
         raw_actions[..., 1] - raw_state[:, None, 1] - torch.tensor([0.01, 0.02, 0.03])
     ) / torch.tensor([0.1, 0.2, 0.3])
     torch.testing.assert_close(encoded[..., 1], expected, atol=1e-5, rtol=1e-5)
     torch.testing.assert_close(encoded[..., 0], a_n[..., 0])  # the absolute dimension is untouched
-    torch.testing.assert_close(codec.decode(encoded, s_n), a_n, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(codec.decode(encoded, codec.anchor(s_n)), a_n, atol=1e-5, rtol=1e-5)
 
 
 def _relative_policy(synthetic_dataset, **overrides):
     meta = LeRobotDatasetMetadata(synthetic_dataset.repo_id, root=synthetic_dataset.root)
-    cfg = ACTLVTGConfig(**{**TINY_ACT, "chunk_size": 4, "n_action_steps": 4, **overrides})
-    cfg.relative_action_joints = ["gripper"]
+    cfg = ACTLVTGConfig(
+        **{
+            **TINY_ACT,
+            "chunk_size": 4,
+            "n_action_steps": 4,
+            "relative_action_joints": ["gripper"],
+            **overrides,
+        }
+    )
     policy = make_policy(cfg, ds_meta=meta)
     pre, post = make_pre_post_processors(cfg, dataset_stats=meta.stats)
     return policy, pre, post, meta
@@ -133,7 +140,7 @@ def test_training_loss_is_on_standardised_offsets(synthetic_dataset):
     torch.manual_seed(0)
     images = dict(batch, **{"observation.images": [batch[k] for k in policy.config.image_features]})
     predicted, _ = policy.model(images)
-    target = policy.relative_actions.encode(batch[ACTION], batch[OBS_STATE])
+    target = policy.relative_actions.encode(batch[ACTION], policy.relative_actions.anchor(batch[OBS_STATE]))
     torch.testing.assert_close(loss, (predicted - target).abs().mean())
 
 
@@ -167,7 +174,7 @@ def test_action_loss_weights_weigh_acts_l1_per_dimension(synthetic_dataset, use_
     torch.manual_seed(0)
     loss, info = policy.forward(batch)
     torch.manual_seed(0)
-    target = policy.relative_actions.encode(batch[ACTION], batch[OBS_STATE])
+    target = policy.relative_actions.encode(batch[ACTION], policy.relative_actions.anchor(batch[OBS_STATE]))
     images = dict(
         batch, **{ACTION: target, "observation.images": [batch[k] for k in policy.config.image_features]}
     )
@@ -181,3 +188,185 @@ def test_action_loss_weights_weigh_acts_l1_per_dimension(synthetic_dataset, use_
     assert info["l1_loss"] == pytest.approx(weighted.mean().item(), rel=1e-5)
     with pytest.raises(ValueError, match=r"`action_loss_weights` entry 'wrist'"):
         _relative_policy(synthetic_dataset, action_loss_weights={"wrist": 2.0})
+
+
+# --- Offsets from the previous command (`relative_action_anchor="previous_action"`) ---
+
+
+@pytest.fixture(scope="module")
+def commanded_dataset(synthetic_dataset, tmp_path_factory):
+    """The synthetic dataset with gripper commands that differ from the next state (a servo that lags its
+    target), so that the previous command and the state are different anchors."""
+    import shutil
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    root = tmp_path_factory.mktemp("commanded") / "dataset"
+    shutil.copytree(synthetic_dataset.root, root)
+    grip = JOINT_NAMES.index("gripper")
+    for path in sorted((root / "data").glob("*/*.parquet")):
+        table = pq.read_table(path)
+        actions = np.stack(table.column(ACTION).to_numpy(zero_copy_only=False)).astype(np.float32)
+        index = table.column("index").to_numpy()
+        actions[:, grip] += 0.004 * np.sin(0.7 * index)
+        column = pa.FixedSizeListArray.from_arrays(pa.array(actions.reshape(-1)), actions.shape[1])
+        table = table.set_column(table.schema.get_field_index(ACTION), table.schema.field(ACTION), column)
+        pq.write_table(table, path)
+    return LeRobotDatasetMetadata(synthetic_dataset.repo_id, root=root)
+
+
+def test_offset_statistics_from_the_previous_action_match_a_direct_computation():
+    rng = np.random.default_rng(1)
+    states = [rng.normal(size=(n, 2)) for n in (6, 3, 8)]
+    actions = [rng.normal(size=(len(s), 2)) for s in states]
+    mean, std = offset_statistics(states, actions, dims=[1], horizon=4, anchor="previous_action")
+    for k in range(4):
+        diffs = [
+            a[t + k, 1] - (a[t - 1, 1] if t > 0 else s[0, 1])  # the state at an episode's first frame
+            for s, a in zip(states, actions, strict=True)
+            for t in range(len(a) - k)
+        ]
+        np.testing.assert_allclose(mean[k, 0], np.mean(diffs), atol=1e-12)
+        np.testing.assert_allclose(std[k, 0], np.std(diffs), atol=1e-12)
+
+
+def test_codec_anchor_takes_the_previous_command_where_valid():
+    codec = RelativeActionCodec(dims=[1], horizon=2)
+    stats_a = {"mean": [0.0, 1.0], "std": [1.0, 2.0]}
+    stats_s = {"mean": [0.0, -1.0], "std": [1.0, 0.5]}
+    codec.set_statistics(stats_a, stats_s, NormalizationMode.MEAN_STD, NormalizationMode.MEAN_STD,
+                         np.zeros((2, 1)), np.ones((2, 1)))  # fmt: skip
+    state_n = torch.tensor([[0.0, 2.0], [0.0, 4.0]])
+    previous_n = torch.tensor([[0.0, 3.0], [0.0, 5.0]])
+    anchor = codec.anchor(state_n, previous_n, torch.tensor([True, False]))
+    # Raw values: the previous command 3 * 2 + 1 = 7 in row 0; the state 4 * 0.5 - 1 = 1 in row 1.
+    torch.testing.assert_close(anchor, torch.tensor([[7.0], [1.0]]), atol=1e-6, rtol=0)
+    torch.testing.assert_close(codec.anchor(state_n), torch.tensor([[0.0], [1.0]]), atol=1e-6, rtol=0)
+
+
+def test_previous_action_anchor_is_validated():
+    with pytest.raises(ValueError, match="`relative_action_anchor='previous_action'` anchors"):
+        ACTLVTGConfig(**TINY_ACT, relative_action_anchor="previous_action")
+    with pytest.raises(ValueError, match="`relative_action_anchor` must be one of"):
+        ACTLVTGConfig(**TINY_ACT, relative_action_joints=["gripper"], relative_action_anchor="last")
+    cfg = ACTLVTGConfig(**{**TINY_ACT, "chunk_size": 4, "n_action_steps": 4},
+                        relative_action_joints=["gripper"], relative_action_anchor="previous_action")  # fmt: skip
+    assert cfg.action_delta_indices == [-1, 0, 1, 2, 3]
+    assert ACTLVTGConfig(**{**TINY_ACT, "chunk_size": 4, "n_action_steps": 4}).action_delta_indices == [
+        0,
+        1,
+        2,
+        3,
+    ]
+    chunk_only = {ACTION: torch.zeros(1, 4, 7), "action_is_pad": torch.zeros(1, 4, dtype=torch.bool)}
+    with pytest.raises(ValueError, match="needs 'action' with the previous step and the chunk"):
+        split_previous_action(chunk_only, chunk_size=4)
+
+
+def test_a_zero_offset_from_the_previous_command_holds_it(commanded_dataset):
+    """With a standardised offset of 0 the gripper target is the previous command + the mean offset of
+    step k: executed step by step, the targets walk by mean[0] from the state; `reset` starts over."""
+    policy, pre, post, meta = _relative_policy(
+        commanded_dataset, n_action_steps=1, relative_action_anchor="previous_action"
+    )
+    policy.eval()
+    grip = JOINT_NAMES.index("gripper")
+    obs = unbatched_observation(meta)
+    batch = pre(obs)
+    original = policy.model.forward
+
+    def zero_gripper(b):
+        actions, latent = original(b)
+        actions = actions.clone()
+        actions[..., grip] = 0.0
+        return actions, latent
+
+    policy.model.forward = zero_gripper
+    mean = policy.relative_actions.offset_mean[:, 0]
+    chunk = post(policy.predict_action_chunk(batch))  # no previous command yet: the state anchors
+    torch.testing.assert_close(chunk[0, :, grip], obs[OBS_STATE][grip] + mean, atol=1e-5, rtol=1e-5)
+    for _ in range(2):
+        policy.reset()
+        executed = torch.stack([post(policy.select_action(batch))[0, grip] for _ in range(3)])
+        expected = obs[OBS_STATE][grip] + mean[0] * torch.arange(1, 4)
+        torch.testing.assert_close(executed, expected, atol=1e-5, rtol=1e-5)
+
+
+def test_training_on_dataset_frames_is_anchored_at_the_previous_action(commanded_dataset):
+    """The loss on LeRobotDataset batches (built with the policy's `action_delta_indices`) equals the L1 to
+    targets encoded here from the dataset's own rows: action[t - 1], or the state at an episode's start."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    policy, pre, _, meta = _relative_policy(
+        commanded_dataset, use_vae=False, relative_action_anchor="previous_action"
+    )
+    chunk, fps = policy.config.chunk_size, meta.fps
+    windows = LeRobotDataset(
+        meta.repo_id,
+        root=meta.root,
+        delta_timestamps={ACTION: [i / fps for i in policy.config.action_delta_indices]},
+    )
+    rows = LeRobotDataset(meta.repo_id, root=meta.root)  # one frame per item: the independent reference
+    first = int(meta.episodes["dataset_from_index"][1])
+    frames = [first, first + 3]  # an episode's first frame (no previous command) and a later one
+    items = [windows[i] for i in frames]
+    assert items[0]["action_is_pad"][0] and not items[1]["action_is_pad"][0]
+    batch = {
+        k: torch.stack([it[k] for it in items]) for k in items[0] if isinstance(items[0][k], torch.Tensor)
+    }
+    processed = pre(dict(batch))
+    policy.train()
+    torch.manual_seed(0)
+    loss, _ = policy.forward(processed)
+
+    grip = JOINT_NAMES.index("gripper")
+    codec = policy.relative_actions
+    expected_target = processed[ACTION][:, 1:].clone()
+    for b, i in enumerate(frames):
+        anchor = rows[i][OBS_STATE][grip] if i == first else rows[i - 1][ACTION][grip]
+        for k in range(chunk):
+            raw = rows[i + k][ACTION][grip]
+            expected_target[b, k, grip] = (raw - anchor - codec.offset_mean[k, 0]) / codec.offset_std[k, 0]
+    torch.manual_seed(0)
+    inputs = dict(processed, **{ACTION: expected_target, "action_is_pad": processed["action_is_pad"][:, 1:]})
+    inputs["observation.images"] = [processed[k] for k in policy.config.image_features]
+    predicted, _ = policy.model(inputs)
+    torch.testing.assert_close(loss, (predicted - expected_target).abs().mean(), atol=1e-5, rtol=1e-5)
+
+
+def test_offline_evaluation_anchors_each_frame_at_its_previous_action(commanded_dataset, tmp_path):
+    """`evaluate_policy_offline` on a "previous_action" checkpoint equals the error computed here frame by
+    frame, each prediction anchored at the dataset's previous command (the state at the episode's start)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_lvtg.policies.act_lvtg.evaluation import evaluate_policy_offline
+
+    policy, pre, post, meta = _relative_policy(commanded_dataset, relative_action_anchor="previous_action")
+    checkpoint = tmp_path / "pretrained_model"
+    policy.save_pretrained(checkpoint)
+    pre.save_pretrained(checkpoint)
+    post.save_pretrained(checkpoint)
+    first, end = (int(meta.episodes[k][1]) for k in ("dataset_from_index", "dataset_to_index"))
+    result = evaluate_policy_offline(checkpoint, meta.repo_id, meta.root, [1], batch_size=end - first)
+
+    rows = LeRobotDataset(meta.repo_id, root=meta.root)
+    stats = meta.stats[ACTION]
+    mean, std = torch.as_tensor(stats["mean"]).float(), torch.as_tensor(stats["std"]).float()
+    chunk = policy.config.chunk_size
+    policy.eval()
+    total, count = torch.zeros(len(JOINT_NAMES), dtype=torch.float64), 0
+    with torch.no_grad():
+        for i in range(first, end):
+            obs = {k: v.unsqueeze(0) for k, v in rows[i].items() if k.startswith("observation.")}
+            processed = pre(obs)
+            policy.reset()
+            if i > first:
+                policy.set_previous_action(((rows[i - 1][ACTION] - mean) / (std + 1e-8)).unsqueeze(0))
+            predicted = post(policy.predict_action_chunk(processed))[0]
+            for k in range(min(chunk, end - i)):
+                total += (predicted[k] - rows[i + k][ACTION]).abs().double()
+                count += 1
+    expected = (total / count).tolist()
+    assert result["frames"] == end - first
+    assert result["action_mae_per_dim"] == pytest.approx(expected, rel=1e-4, abs=1e-6)

@@ -20,6 +20,7 @@ from lerobot_lvtg.constants import TACTILE_ENHANCE_MODES, TACTILE_IMAGE_PREFIX
 TACTILE_MODES = ("none", "raw", "pretrained")
 TACTILE_TOKEN_MODES = ("pooled", "feature_map")
 TACTILE_DIAGNOSTICS = ("none", "zero", "shuffle")
+RELATIVE_ACTION_ANCHORS = ("state", "previous_action")
 
 
 @OptimizerConfig.register_subclass("adamw_fused")
@@ -102,6 +103,12 @@ class ACTLVTGConfig(ACTConfig):
             standardised per chunk step; the policy converts them back, so the robot still receives
             absolute targets. Empty (default, the paper's): every target absolute. Action dimension i is
             taken relative to state dimension i. See `relative_actions.py`.
+        relative_action_anchor: What `relative_action_joints` are offsets from: "state" (default), the
+            state at the chunk's start, or "previous_action", the action commanded one control step before
+            (the state at an episode's first step). With "previous_action" the dataset also yields each
+            frame's previous action (`action_delta_indices` starts at -1), and the policy remembers what
+            its `select_action` returned since the last `reset()`; `predict_action_chunk` called on its own
+            anchors at the state unless `set_previous_action` was given one.
         reactive_action_joints: Action dimensions, by name as in `relative_action_joints`, that temporal
             ensembling leaves out: they take the newest chunk's first action, predicted from the latest
             observation, while the others stay averaged over the overlapping chunks. Averaging a decision
@@ -143,6 +150,7 @@ class ACTLVTGConfig(ACTConfig):
     inference_native_convolutions: bool = True
     # Action targets.
     relative_action_joints: list[str] = field(default_factory=list)
+    relative_action_anchor: str = "state"
     reactive_action_joints: list[str] = field(default_factory=list)
     action_loss_weights: dict[str, float] = field(default_factory=dict)
     action_feature_names: list[str] | None = None
@@ -156,6 +164,7 @@ class ACTLVTGConfig(ACTConfig):
             ("tactile_tokens", self.tactile_tokens, TACTILE_TOKEN_MODES),
             ("tactile_enhance", self.tactile_enhance, TACTILE_ENHANCE_MODES),
             ("tactile_diagnostic", self.tactile_diagnostic, TACTILE_DIAGNOSTICS),
+            ("relative_action_anchor", self.relative_action_anchor, RELATIVE_ACTION_ANCHORS),
         ):
             if value not in choices:
                 raise ValueError(f"`{name}` must be one of {list(choices)}. Got {value!r}.")
@@ -172,6 +181,11 @@ class ACTLVTGConfig(ACTConfig):
                 "`tactile_encoder_finetune=true` trains f_t, so its embeddings cannot be cached: set "
                 "`tactile_cache_features=false`."
             )
+        if self.relative_action_anchor != "state" and not self.relative_action_joints:
+            raise ValueError(
+                f"`relative_action_anchor={self.relative_action_anchor!r}` anchors the "
+                '`relative_action_joints`, which are empty: name them (e.g. ["gripper"]) or leave the anchor.'
+            )
         if self.input_image_size is not None and len(self.input_image_size) != 2:
             raise ValueError(f"`input_image_size` must be [height, width]. Got {self.input_image_size}.")
 
@@ -180,6 +194,16 @@ class ACTLVTGConfig(ACTConfig):
         if not self.optimizer_fused:
             return super().get_optimizer_preset()
         return FusedAdamWConfig(lr=self.optimizer_lr, weight_decay=self.optimizer_weight_decay)
+
+    @property
+    def anchors_at_previous_action(self) -> bool:
+        return self.relative_action_anchor == "previous_action" and bool(self.relative_action_joints)
+
+    @property
+    def action_delta_indices(self) -> list:
+        """ACT's chunk, preceded by the previous frame's action when it anchors the relative targets."""
+        chunk = super().action_delta_indices
+        return [-1, *chunk] if self.anchors_at_previous_action else chunk
 
     @property
     def tactile_features(self) -> dict[str, PolicyFeature]:

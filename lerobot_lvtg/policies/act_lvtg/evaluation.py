@@ -35,6 +35,11 @@ def evaluate_policy_offline(
     from lerobot.utils.constants import ACTION
 
     import lerobot_lvtg  # noqa: F401  (registers act_lvtg in this process)
+    from lerobot_lvtg.policies.act_lvtg.modeling_act_lvtg import (
+        PREVIOUS_ACTION,
+        PREVIOUS_ACTION_VALID,
+        split_previous_action,
+    )
 
     if batch_size < 2:
         raise ValueError(
@@ -47,7 +52,7 @@ def evaluate_policy_offline(
         repo_id,
         root=root,
         episodes=episodes,
-        delta_timestamps={ACTION: [i / fps for i in range(cfg.chunk_size)]},
+        delta_timestamps={ACTION: [i / fps for i in cfg.action_delta_indices]},
     )
     policy = make_policy(cfg, ds_meta=dataset.meta)
     pre, post = make_pre_post_processors(cfg, pretrained_path=str(checkpoint))
@@ -67,7 +72,6 @@ def evaluate_policy_offline(
     policy.eval()
     with torch.no_grad():
         for batch in loader:
-            target = batch[ACTION]
             batch = {
                 k: v
                 for k, v in batch.items()
@@ -76,6 +80,11 @@ def evaluate_policy_offline(
             processed = pre(dict(batch))
             loss, _ = policy.forward(processed)
             l1_sum += float(loss)
+            if cfg.anchors_at_previous_action:  # the dataset's previous command anchors the prediction
+                batch = dict(batch, **split_previous_action(batch, cfg.chunk_size))
+                previous = split_previous_action(processed, cfg.chunk_size)
+                policy.set_previous_action(previous[PREVIOUS_ACTION], previous[PREVIOUS_ACTION_VALID])
+            target = batch[ACTION]
             valid = (~batch["action_is_pad"]).unsqueeze(-1).float()  # (B, H, 1)
             for diag in diagnostics:
                 policy.config.tactile_diagnostic = diag

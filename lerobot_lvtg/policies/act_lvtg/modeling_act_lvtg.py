@@ -422,6 +422,33 @@ class ACTLVTG(ACT):
             self._extra = None
 
 
+# Batch keys of the previous command and whether a row has one, split off `ACTION` by `forward`.
+PREVIOUS_ACTION = "action.previous"
+PREVIOUS_ACTION_VALID = "action.previous_valid"
+
+
+def split_previous_action(batch: dict[str, Tensor], chunk_size: int) -> dict[str, Tensor]:
+    """`ACTION` (B, 1 + chunk, A) from `action_delta_indices` starting at -1 -> the chunk, its padding
+    mask, and the previous command with its validity (not padded: the frame is not an episode's first).
+
+    Raises:
+        ValueError: the action holds just the chunk (a dataset built without the policy's delta indices).
+    """
+    actions = batch[ACTION]
+    if actions.shape[1] != chunk_size + 1:
+        raise ValueError(
+            f"`relative_action_anchor='previous_action'` needs {ACTION!r} with the previous step and the "
+            f"chunk ({chunk_size + 1} steps: the policy's `action_delta_indices`), got {actions.shape[1]}."
+        )
+    is_pad = batch["action_is_pad"]
+    return {
+        ACTION: actions[:, 1:],
+        "action_is_pad": is_pad[:, 1:],
+        PREVIOUS_ACTION: actions[:, 0],
+        PREVIOUS_ACTION_VALID: ~is_pad[:, 0],
+    }
+
+
 class ACTLVTGPolicy(ACTPolicy):
     """LeRobot's `ACTPolicy` running `ACTLVTG`; everything but the model is ACT's."""
 
@@ -526,16 +553,30 @@ class ACTLVTGPolicy(ACTPolicy):
             for hook in hooks:
                 hook.remove()
 
+    def reset(self):
+        """ACT's `reset` (action queue, temporal ensembler), and no previous command: the next chunk of an
+        action anchored at the previous command (`relative_action_anchor`) is anchored at the state."""
+        super().reset()
+        self.set_previous_action(None)
+
+    def set_previous_action(self, action: Tensor | None, valid: Tensor | None = None) -> None:
+        """The normalised command (B, A) issued one control step before the next prediction, which anchors
+        the `relative_action_joints` under `relative_action_anchor="previous_action"`; `valid` (B,) bool
+        marks the rows that have one (the others anchor at the state). `select_action` sets it itself."""
+        self._previous_action = None if action is None else (action, valid)
+
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor]) -> Tensor:
         """ACT's `select_action`; under temporal ensembling the `reactive_action_joints` dimensions are the
         newest chunk's first action instead of the ensemble's (the ensembler still sees the whole chunk)."""
         if not self.reactive_dims:
-            return super().select_action(batch)
-        self.eval()
-        actions = self.predict_action_chunk(batch)
-        action = self.temporal_ensembler.update(actions).clone()
-        action[:, self.reactive_dims] = actions[:, 0, self.reactive_dims]
+            action = super().select_action(batch)
+        else:
+            self.eval()
+            actions = self.predict_action_chunk(batch)
+            action = self.temporal_ensembler.update(actions).clone()
+            action[:, self.reactive_dims] = actions[:, 0, self.reactive_dims]
+        self.set_previous_action(action)
         return action
 
     def _make_relative_action_codec(self, dataset_stats, dataset_meta) -> RelativeActionCodec | None:
@@ -560,7 +601,7 @@ class ACTLVTGPolicy(ACTPolicy):
         state_names = (meta.features.get(OBS_STATE) or {}).get("names")
         check_state_alignment(dims, config.action_feature_names, state_names)
         states, actions = read_episode_columns(meta.root, OBS_STATE, ACTION)
-        mean, std = offset_statistics(states, actions, dims, config.chunk_size)
+        mean, std = offset_statistics(states, actions, dims, config.chunk_size, config.relative_action_anchor)
         codec.set_statistics(
             dataset_stats.get(ACTION),
             dataset_stats.get(OBS_STATE),
@@ -572,10 +613,20 @@ class ACTLVTGPolicy(ACTPolicy):
         return codec
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
-        """ACT's loss, on state-relative targets for the `relative_action_joints` dimensions, weighted by
-        `action_loss_weights`."""
+        """ACT's loss, on relative targets for the `relative_action_joints` dimensions, weighted by
+        `action_loss_weights`.
+
+        Anchored at the previous command, `batch[ACTION]` holds one more step than the chunk (the
+        dataset's `action_delta_indices` start at -1): that first step is the anchor, padded (and replaced
+        by the state) at an episode's first frame.
+        """
+        if self.config.anchors_at_previous_action and ACTION in batch:
+            batch = dict(batch, **split_previous_action(batch, self.config.chunk_size))
         if self.relative_actions is not None and ACTION in batch:
-            batch = dict(batch, **{ACTION: self.relative_actions.encode(batch[ACTION], batch[OBS_STATE])})
+            anchor = self.relative_actions.anchor(
+                batch[OBS_STATE], batch.get(PREVIOUS_ACTION), batch.get(PREVIOUS_ACTION_VALID)
+            )
+            batch = dict(batch, **{ACTION: self.relative_actions.encode(batch[ACTION], anchor)})
         if self.loss_weights is None or ACTION not in batch:
             return super().forward(batch)
         with self._weighted_l1(batch) as weighted:
@@ -602,7 +653,11 @@ class ACTLVTGPolicy(ACTPolicy):
         with self._inference_convolutions():
             actions = super().predict_action_chunk(batch)
         if self.relative_actions is not None:
-            actions = self.relative_actions.decode(actions, batch[OBS_STATE])
+            previous, valid = (None, None)
+            if self.config.anchors_at_previous_action and self._previous_action is not None:
+                previous, valid = self._previous_action
+            anchor = self.relative_actions.anchor(batch[OBS_STATE], previous, valid)
+            actions = self.relative_actions.decode(actions, anchor)
         return actions
 
     @classmethod

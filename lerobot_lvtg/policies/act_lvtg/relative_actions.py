@@ -17,6 +17,14 @@ outputs, and its postprocessor, are exactly those of an absolute-target ACT.
 All conversions happen in the normaliser's units: the preprocessor hands the policy normalised state and
 actions, so the codec carries the affine maps of the normaliser for the converted dimensions and the
 horizon-wise statistics of the offsets, as buffers saved in `model.safetensors`.
+
+The anchor is the state at the chunk's start ("state", default) or the action commanded one control step
+before it ("previous_action"). A state anchor closes a loop through the measured joint: while a grip
+holds a compliant object, a slightly too open offset lets the object expand, the measured opening
+grows, and the next target with it, so the grip creeps open until the object slides. Offsets from the
+previous command make "hold" an offset of zero that the measured opening does not move. At an
+episode's first step there is no previous command, and the state is the anchor, in training and at
+inference alike.
 """
 
 from __future__ import annotations
@@ -27,6 +35,8 @@ import numpy as np
 import torch
 from lerobot.configs.types import NormalizationMode
 from torch import Tensor, nn
+
+from lerobot_lvtg.policies.act_lvtg.configuration_act_lvtg import RELATIVE_ACTION_ANCHORS
 
 # The normaliser's epsilon (`NormalizerProcessorStep.eps`): MEAN_STD divides by std + eps.
 NORMALIZER_EPS = 1e-8
@@ -74,10 +84,27 @@ def check_state_alignment(dims: list[int], action_names: list[str], state_names:
             )
 
 
+def anchor_series(state: np.ndarray, action: np.ndarray, anchor: str) -> np.ndarray:
+    """Per frame t of one episode, the value the targets of the chunk starting at t are offsets from:
+    state[t], or action[t - 1] with state[0] at the first frame ("previous_action")."""
+    if anchor == "state":
+        return state
+    if anchor == "previous_action":
+        return np.concatenate([state[:1], action[:-1]])
+    raise ValueError(
+        f"`relative_action_anchor` must be one of {list(RELATIVE_ACTION_ANCHORS)}. Got {anchor!r}."
+    )
+
+
 def offset_statistics(
-    states: list[np.ndarray], actions: list[np.ndarray], dims: list[int], horizon: int
+    states: list[np.ndarray],
+    actions: list[np.ndarray],
+    dims: list[int],
+    horizon: int,
+    anchor: str = "state",
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Mean and std (horizon, len(dims)) of action[t + k, d] - state[t, d] over every episode and valid t.
+    """Mean and std (horizon, len(dims)) of action[t + k, d] - anchor[t, d] over every episode and valid t
+    (`anchor_series`).
 
     Pairs that run past an episode's end are left out: LeRobot pads them and ACT masks their loss.
     """
@@ -85,7 +112,7 @@ def offset_statistics(
     squares = np.zeros((horizon, len(dims)))
     counts = np.zeros((horizon, 1))
     for state, action in zip(states, actions, strict=True):
-        s = state[:, dims].astype(np.float64)
+        s = anchor_series(state, action, anchor)[:, dims].astype(np.float64)
         a = action[:, dims].astype(np.float64)
         for k in range(min(horizon, len(a))):
             diff = a[k:] - s[: len(a) - k]
@@ -150,12 +177,13 @@ def _affine(stats: dict | None, mode: NormalizationMode, dims: list[int], what: 
 
 
 class RelativeActionCodec(nn.Module):
-    """Converts normalised absolute action chunks to standardised state-relative ones and back.
+    """Converts normalised absolute action chunks to standardised relative ones and back.
 
     For each converted dimension d and chunk step k, with the normaliser's affine maps raw = n * s + o:
-        encode: r[k] = ((a_n[k] * s_a + o_a) - (q_n * s_q + o_q) - mean[k]) / std[k]
-        decode: a_n[k] = ((r[k] * std[k] + mean[k]) + (q_n * s_q + o_q) - o_a) / s_a
-    where q_n is the normalised state at the chunk's start. Other dimensions pass through unchanged.
+        encode: r[k] = ((a_n[k] * s_a + o_a) - anchor - mean[k]) / std[k]
+        decode: a_n[k] = ((r[k] * std[k] + mean[k]) + anchor - o_a) / s_a
+    where the anchor (`anchor`, raw units) is the state at the chunk's start, q_n * s_q + o_q, or the
+    previous command, p_n * s_a + o_a. Other dimensions pass through unchanged.
     """
 
     def __init__(self, dims: list[int], horizon: int):
@@ -189,23 +217,33 @@ class RelativeActionCodec(nn.Module):
         self.offset_mean.copy_(torch.as_tensor(offset_mean, dtype=torch.float32))
         self.offset_std.copy_(torch.as_tensor(np.maximum(offset_std, MIN_OFFSET_STD), dtype=torch.float32))
 
-    def _anchor(self, state_n: Tensor) -> Tensor:  # (B, n) raw state of the converted dims
-        return state_n[:, self.dims] * self.state_scale + self.state_offset
+    def anchor(
+        self, state_n: Tensor, previous_action_n: Tensor | None = None, previous_valid: Tensor | None = None
+    ) -> Tensor:
+        """(B, n) raw anchor values of the converted dims: the previous command (B, A) where given and
+        valid (`previous_valid` (B,) bool, default all), else the state (B, S)."""
+        from_state = state_n[:, self.dims] * self.state_scale + self.state_offset
+        if previous_action_n is None:
+            return from_state
+        from_action = previous_action_n[:, self.dims] * self.action_scale + self.action_offset
+        if previous_valid is None:
+            return from_action
+        return torch.where(previous_valid[:, None], from_action, from_state)
 
-    def encode(self, actions_n: Tensor, state_n: Tensor) -> Tensor:
-        """(B, T, A) normalised absolute actions -> the same with the converted dims relative."""
+    def encode(self, actions_n: Tensor, anchor: Tensor) -> Tensor:
+        """(B, T, A) normalised absolute actions -> the same with the converted dims relative to `anchor`."""
         horizon = actions_n.shape[1]
         raw = actions_n[..., self.dims] * self.action_scale + self.action_offset
-        rel = (raw - self._anchor(state_n)[:, None] - self.offset_mean[:horizon]) / self.offset_std[:horizon]
+        rel = (raw - anchor[:, None] - self.offset_mean[:horizon]) / self.offset_std[:horizon]
         out = actions_n.clone()
         out[..., self.dims] = rel.to(out.dtype)
         return out
 
-    def decode(self, relative: Tensor, state_n: Tensor) -> Tensor:
+    def decode(self, relative: Tensor, anchor: Tensor) -> Tensor:
         """Inverse of `encode`: model outputs (B, T, A) -> normalised absolute actions."""
         horizon = relative.shape[1]
         raw = relative[..., self.dims] * self.offset_std[:horizon] + self.offset_mean[:horizon]
-        raw = raw + self._anchor(state_n)[:, None]
+        raw = raw + anchor[:, None]
         out = relative.clone()
         out[..., self.dims] = ((raw - self.action_offset) / self.action_scale).to(out.dtype)
         return out
