@@ -118,14 +118,22 @@ class LVTGPolicyServer(policy_server.PolicyServer):
             raise UsageError(f"`policy_type`: {specs.policy_type!r} is not served; choose one of {served}")
         path = require_local_or_hub_path(specs.pretrained_name_or_path, "pretrained_name_or_path")
         try:
-            saved_type = PreTrainedConfig.from_pretrained(path).type
+            saved = PreTrainedConfig.from_pretrained(path)
         except Exception as e:  # noqa: BLE001 - no readable policy config, whatever the reason
             raise UsageError(
                 f"`pretrained_name_or_path`: {path} holds no readable policy config ({e})"
             ) from e
-        if saved_type != specs.policy_type:
+        if saved.type != specs.policy_type:
             raise UsageError(
-                f"`policy_type`: the checkpoint {path} is a {saved_type!r} policy, not {specs.policy_type!r}"
+                f"`policy_type`: the checkpoint {path} is a {saved.type!r} policy, not {specs.policy_type!r}"
+            )
+        if getattr(saved, "anchors_at_previous_action", False):
+            # Chunks are predicted from observations alone here; the client merges them as it likes.
+            raise UsageError(
+                f"`pretrained_name_or_path`: the checkpoint {path} predicts offsets from the previous command "
+                "(`relative_action_anchor='previous_action'`), which LeRobot's async inference does not send "
+                "with an observation; run it with lerobot-rollout or lerobot-record, or train it with "
+                "`relative_action_anchor=state`"
             )
 
     def _frame_check(self) -> TactileFrameCheckStep | None:

@@ -248,6 +248,30 @@ def test_bad_policy_instructions_are_refused_by_name(server, checkpoints, change
     assert field in e.value.details()
 
 
+def test_a_policy_anchored_at_the_previous_command_is_refused_by_name(server, checkpoints, tmp_path):
+    """Async inference sends observations only: a checkpoint that needs the previous command is refused
+    before it is loaded, the reason naming the option."""
+    import shutil
+
+    from deploy_helpers import sim_dataset_features
+    from lerobot.async_inference.helpers import RemotePolicyConfig
+    from lerobot.transport import services_pb2, services_pb2_grpc
+
+    anchored = tmp_path / "anchored"
+    shutil.copytree(checkpoints["raw"], anchored)
+    config = json.loads((anchored / "config.json").read_text())
+    config.update(relative_action_joints=["gripper"], relative_action_anchor="previous_action")
+    (anchored / "config.json").write_text(json.dumps(config))
+    specs = RemotePolicyConfig("act_lvtg", str(anchored), sim_dataset_features(), CHUNK, "cpu")
+    with grpc.insecure_channel(server) as channel:
+        stub = services_pb2_grpc.AsyncInferenceStub(channel)
+        stub.Ready(services_pb2.Empty())
+        with pytest.raises(grpc.RpcError) as e:
+            stub.SendPolicyInstructions(services_pb2.PolicySetup(data=pickle.dumps(specs)))
+    assert e.value.code().name == "INVALID_ARGUMENT"
+    assert "`relative_action_anchor='previous_action'`" in e.value.details()
+
+
 def test_default_host_is_loopback(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # importing LeRobot's server writes logs/ into the working folder
     from lerobot.async_inference.configs import PolicyServerConfig
