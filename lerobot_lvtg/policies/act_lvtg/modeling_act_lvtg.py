@@ -576,7 +576,7 @@ class ACTLVTGPolicy(ACTPolicy):
             actions = self.predict_action_chunk(batch)
             action = self.temporal_ensembler.update(actions).clone()
             action[:, self.reactive_dims] = actions[:, 0, self.reactive_dims]
-        self.set_previous_action(action)
+        self.set_previous_action(action.clone())  # the caller's postprocessor may work in place
         return action
 
     def _make_relative_action_codec(self, dataset_stats, dataset_meta) -> RelativeActionCodec | None:
