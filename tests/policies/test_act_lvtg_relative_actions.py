@@ -102,6 +102,20 @@ def test_policy_statistics_come_from_the_dataset_episodes(synthetic_dataset):
     torch.testing.assert_close(policy.relative_actions.offset_std, torch.tensor(std, dtype=torch.float32))
 
 
+def _predict_zero_offset(policy, dim: int) -> None:
+    """Make the network output a standardised offset of 0 for action dimension `dim` (ACT's own output
+    for the others)."""
+    original = policy.model.forward
+
+    def zero_offset(batch):
+        actions, latent = original(batch)
+        actions = actions.clone()
+        actions[..., dim] = 0.0
+        return actions, latent
+
+    policy.model.forward = zero_offset
+
+
 def test_a_zero_offset_prediction_holds_the_current_state(synthetic_dataset):
     """If the network predicts a standardised offset of 0, the robot receives state + mean offset of step k:
     the policy's output (after LeRobot's postprocessor) is an absolute target anchored at the chunk's start."""
@@ -110,15 +124,7 @@ def test_a_zero_offset_prediction_holds_the_current_state(synthetic_dataset):
     grip = JOINT_NAMES.index("gripper")
     obs = unbatched_observation(meta)
     batch = pre(obs)
-    original = policy.model.forward
-
-    def zero_gripper(b):
-        actions, latent = original(b)
-        actions = actions.clone()
-        actions[..., grip] = 0.0
-        return actions, latent
-
-    policy.model.forward = zero_gripper
+    _predict_zero_offset(policy, grip)
     chunk = post(policy.predict_action_chunk(batch))  # (1, 4, 7), dataset units
     expected = obs[OBS_STATE][grip] + policy.relative_actions.offset_mean[:, 0]
     torch.testing.assert_close(chunk[0, :, grip], expected, atol=1e-5, rtol=1e-5)
@@ -274,15 +280,7 @@ def test_a_zero_offset_from_the_previous_command_holds_it(commanded_dataset):
     grip = JOINT_NAMES.index("gripper")
     obs = unbatched_observation(meta)
     batch = pre(obs)
-    original = policy.model.forward
-
-    def zero_gripper(b):
-        actions, latent = original(b)
-        actions = actions.clone()
-        actions[..., grip] = 0.0
-        return actions, latent
-
-    policy.model.forward = zero_gripper
+    _predict_zero_offset(policy, grip)
     mean = policy.relative_actions.offset_mean[:, 0]
     chunk = post(policy.predict_action_chunk(batch))  # no previous command yet: the state anchors
     torch.testing.assert_close(chunk[0, :, grip], obs[OBS_STATE][grip] + mean, atol=1e-5, rtol=1e-5)
