@@ -83,7 +83,7 @@ def main() -> None:
         ap.add_argument(f"--{key}", type=int, help="override the preset's value")
     ap.add_argument("--temporal_ensemble_coeff", type=float, help="ACT's ensembling coefficient; -1 = off")
     ap.add_argument("--relative_action_joints", nargs="*", help="relative action dims (none: absolute)")
-    ap.add_argument("--relative_action_anchor", choices=("state", "previous_action"), help="their anchor")
+    ap.add_argument("--relative_action_anchor", help="their anchor: state or previous_action")
     ap.add_argument(
         "--reactive_action_joints",
         nargs="*",

@@ -176,16 +176,14 @@ class ProtocolBudget:
                 "`reactive_action_joints` act on a fresh chunk every step, which needs temporal ensembling: "
                 "set `temporal_ensemble_coeff` or `reactive_action_joints=[]`."
             )
-        # The policy's own list (imported here: this module stays free of torch at import).
-        from lerobot_lvtg.policies.act_lvtg.configuration_act_lvtg import RELATIVE_ACTION_ANCHORS
+        # The policy config's own checks of the anchor, before anything runs (imported here: this module
+        # stays free of torch at import).
+        from lerobot_lvtg.policies.act_lvtg.configuration_act_lvtg import ACTLVTGConfig
 
-        if self.relative_action_anchor not in RELATIVE_ACTION_ANCHORS:
-            raise ValueError(
-                f"`relative_action_anchor` must be one of {list(RELATIVE_ACTION_ANCHORS)}; "
-                f"got {self.relative_action_anchor!r}."
-            )
-        if self.relative_action_anchor != "state" and not self.relative_action_joints:
-            raise ValueError("`relative_action_anchor='previous_action'` needs `relative_action_joints`.")
+        ACTLVTGConfig(
+            relative_action_joints=self.relative_action_joints,
+            relative_action_anchor=self.relative_action_anchor,
+        )
         if self.execution_episodes is not None and self.execution_episodes < 1:
             raise ValueError(f"`execution_episodes` must be >= 1; got {self.execution_episodes}.")
         if self.curve_points < 1 or self.train_steps % self.curve_points:

@@ -181,5 +181,5 @@ def test_budget_passes_the_relative_action_anchor_and_checks_it():
     assert "--policy.relative_action_anchor=state" in ProtocolBudget().policy_args()
     with pytest.raises(ValueError, match="`relative_action_anchor` must be one of"):
         ProtocolBudget(relative_action_anchor="chunk_start")
-    with pytest.raises(ValueError, match="needs `relative_action_joints`"):
+    with pytest.raises(ValueError, match="anchors the `relative_action_joints`, which are empty"):
         ProtocolBudget(relative_action_anchor="previous_action", relative_action_joints=[])
