@@ -100,6 +100,7 @@ def main() -> None:
         help='noise std (m) on the commands the demo expert executes, JSON: {"hand_x": 0.003}; {}: none',
     )
     ap.add_argument("--demo_action_noise_correlation", type=float, help="AR(1) coefficient of that noise")
+    ap.add_argument("--ema_decay", type=float, help="the policies' weight average (-1 = none)")
     ap.add_argument("--trainer", choices=("lvtg-train", "lerobot-train"))
     ap.add_argument(
         "--execution_modes", nargs="*", help="e.g. ensemble:0.01 steps:1 steps:5 (final policies)"
@@ -130,6 +131,9 @@ def main() -> None:
         )
         if p["temporal_ensemble_coeff"] is None and args.reactive_action_joints is None:
             p["reactive_action_joints"] = []  # nothing to leave out of an ensemble that is off
+        overridden = True
+    if args.ema_decay is not None:
+        p["ema_decay"] = None if args.ema_decay < 0 else args.ema_decay
         overridden = True
     name = args.name or ("custom" if overridden else args.preset)
     p["reuse"] = args.reuse

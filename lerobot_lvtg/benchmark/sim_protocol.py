@@ -114,6 +114,8 @@ class ProtocolBudget:
         reactive_action_joints: Action dimensions that skip the temporal ensembling and act on the newest
             chunk alone ([] = every dimension ensembled, ACT's way).
         action_loss_weights: Weights of ACT's L1 loss per action dimension, by name ({} = unweighted).
+        ema_decay: `act_lvtg`'s `ema_decay`: the policies predict with a moving average of their weights
+            (None = the last step's weights, ACT's way).
         trainer: "lvtg-train" (LeRobot's training with the dataset decoded once into memory) or
             "lerobot-train".
         curve_points: Checkpoints per policy on the learning curve (evenly spaced; the last is the final
@@ -156,6 +158,7 @@ class ProtocolBudget:
     relative_action_anchor: str = "state"
     reactive_action_joints: list[str] = field(default_factory=lambda: ["gripper"])
     action_loss_weights: dict[str, float] = field(default_factory=lambda: {"gripper": 4.0})
+    ema_decay: float | None = None
     trainer: str = "lvtg-train"
     curve_points: int = 1
     curve_episodes: int = 20
@@ -176,13 +179,14 @@ class ProtocolBudget:
                 "`reactive_action_joints` act on a fresh chunk every step, which needs temporal ensembling: "
                 "set `temporal_ensemble_coeff` or `reactive_action_joints=[]`."
             )
-        # The policy config's own checks of the anchor, before anything runs (imported here: this module
+        # The policy config's own checks of the anchor and the average, before anything runs (imported here: this module
         # stays free of torch at import).
         from lerobot_lvtg.policies.act_lvtg.configuration_act_lvtg import ACTLVTGConfig
 
         ACTLVTGConfig(
             relative_action_joints=self.relative_action_joints,
             relative_action_anchor=self.relative_action_anchor,
+            ema_decay=self.ema_decay,
         )
         if self.execution_episodes is not None and self.execution_episodes < 1:
             raise ValueError(f"`execution_episodes` must be >= 1; got {self.execution_episodes}.")
@@ -233,6 +237,7 @@ class ProtocolBudget:
             f"--policy.relative_action_anchor={self.relative_action_anchor}",
             f"--policy.reactive_action_joints={json.dumps(self.reactive_action_joints)}",
             f"--policy.action_loss_weights={json.dumps(self.action_loss_weights)}",
+            f"--policy.ema_decay={'null' if self.ema_decay is None else self.ema_decay}",
         ]
 
 

@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import torch
 from lerobot.configs import FeatureType
 from lerobot.policies.act.configuration_act import ACTConfig
@@ -66,3 +71,35 @@ def unbatched_observation(meta, seed: int = 0) -> dict:
             obs[key] = torch.rand(c, h, w, generator=g)
     obs[OBS_STATE] = torch.randn(meta.features[OBS_STATE]["shape"][0], generator=g) * 0.05
     return obs
+
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+# The tiny ACT as `lerobot-train` arguments (with the batch and logging every step).
+TINY_TRAIN_ARGS = [
+    "--policy.dim_model=32",
+    "--policy.n_heads=2",
+    "--policy.dim_feedforward=64",
+    "--policy.latent_dim=8",
+    "--policy.chunk_size=5",
+    "--policy.n_action_steps=5",
+    "--batch_size=4",
+    "--log_freq=1",
+]
+
+
+def train_env(tmp: Path) -> dict[str, str]:
+    """An offline environment for LeRobot commands, with its LeRobot home under `tmp`."""
+    return {
+        **os.environ,
+        "HF_HUB_OFFLINE": "1",
+        "HF_LEROBOT_HOME": str(tmp / "hf_lerobot"),
+        "WANDB_MODE": "disabled",
+    }
+
+
+def lerobot_train(args: list[str], tmp: Path) -> subprocess.CompletedProcess:
+    """Stock `lerobot-train` in a subprocess; fails the test with its stderr when it fails."""
+    cmd = [sys.executable, "-m", "lerobot.scripts.lerobot_train", *args]
+    out = subprocess.run(cmd, capture_output=True, text=True, env=train_env(tmp), cwd=REPO_ROOT, timeout=300)
+    assert out.returncode == 0, out.stderr[-4000:]
+    return out

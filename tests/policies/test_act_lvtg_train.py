@@ -5,47 +5,18 @@ One training run (a module fixture) is shared by every check; all dims are tiny.
 """
 
 import json
-import os
 import re
 import shutil
 import subprocess
 import sys
 import textwrap
-from pathlib import Path
 
 import pytest
 import torch
+from act_lvtg_helpers import TINY_TRAIN_ARGS, lerobot_train, train_env
 from safetensors.torch import load_file
 
 from lerobot_lvtg.datasets.synthetic import TACTILE_LEFT_KEY, TACTILE_RIGHT_KEY
-
-REPO_ROOT = Path(__file__).resolve().parents[2]
-TINY_ARGS = [
-    "--policy.dim_model=32",
-    "--policy.n_heads=2",
-    "--policy.dim_feedforward=64",
-    "--policy.latent_dim=8",
-    "--policy.chunk_size=5",
-    "--policy.n_action_steps=5",
-    "--batch_size=4",
-    "--log_freq=1",
-]
-
-
-def _env(tmp: Path) -> dict[str, str]:
-    return {
-        **os.environ,
-        "HF_HUB_OFFLINE": "1",
-        "HF_LEROBOT_HOME": str(tmp / "hf_lerobot"),
-        "WANDB_MODE": "disabled",
-    }
-
-
-def _train(args: list[str], tmp: Path) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, "-m", "lerobot.scripts.lerobot_train", *args]
-    out = subprocess.run(cmd, capture_output=True, text=True, env=_env(tmp), cwd=REPO_ROOT, timeout=300)
-    assert out.returncode == 0, out.stderr[-4000:]
-    return out
 
 
 @pytest.fixture(scope="module")
@@ -66,12 +37,12 @@ def trained(tmp_path_factory, synthetic_dataset):
         f"--dataset.root={synthetic_dataset.root}",
         "--num_workers=0",
         "--wandb.enable=false",
-        *TINY_ARGS,
+        *TINY_TRAIN_ARGS,
         "--steps=4",
         "--save_freq=2",
         f"--output_dir={out_dir}",
     ]
-    _train(args, tmp)
+    lerobot_train(args, tmp)
     return {"tmp": tmp, "out": out_dir, "root": synthetic_dataset.root, "dataset": synthetic_dataset}
 
 
@@ -103,7 +74,9 @@ def test_resume_continues_from_the_checkpoint(trained):
     shutil.rmtree(copy_dir / "checkpoints" / "000004")
     (copy_dir / "checkpoints" / "last").unlink()
     config = copy_dir / "checkpoints" / "000002" / "pretrained_model" / "train_config.json"
-    out = _train([f"--config_path={config}", "--resume=true", f"--output_dir={copy_dir}", "--steps=4"], tmp)
+    out = lerobot_train(
+        [f"--config_path={config}", "--resume=true", f"--output_dir={copy_dir}", "--steps=4"], tmp
+    )
     logged_steps = {int(m) for m in re.findall(r"step:(\d+) ", out.stdout + out.stderr)}
     assert logged_steps == {3, 4}  # continued at step 3, did not start over
     step_file = copy_dir / "checkpoints" / "000004" / "training_state" / "training_step.json"
@@ -118,7 +91,7 @@ def test_finetune_from_policy_path(trained):
     tmp = trained["tmp"]
     ckpt = trained["out"] / "checkpoints" / "last" / "pretrained_model"
     out_dir = tmp / "finetuned"
-    _train(
+    lerobot_train(
         [
             f"--policy.path={ckpt}",
             "--dataset.repo_id=local/lvtg_synthetic",
@@ -167,7 +140,11 @@ def test_fresh_process_loads_through_lerobot_factory(trained):
         """
     )
     out = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, env=_env(trained["tmp"]), timeout=300
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        env=train_env(trained["tmp"]),
+        timeout=300,
     )
     assert out.returncode == 0, out.stderr[-4000:]
     result = json.loads(out.stdout.strip().splitlines()[-1])

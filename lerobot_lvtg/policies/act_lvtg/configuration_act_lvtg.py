@@ -1,7 +1,7 @@
 """Configuration of `act_lvtg`: LeRobot's ACT with a tactile branch (stage 2 of the LVTG paper).
 
 The new fields are the tactile branch's (`tactile_*`), the image-size check, the state-relative action
-targets and the fused optimiser switch; every other field is `ACTConfig`'s
+targets, the fused optimiser switch and the weight average; every other field is `ACTConfig`'s
 (`lerobot/policies/act/configuration_act.py`) and means exactly what it means there.
 """
 
@@ -122,6 +122,11 @@ class ACTLVTGConfig(ACTConfig):
             `make_policy`; leave it unset.
         optimizer_fused: The training preset's AdamW uses PyTorch's fused kernel (`FusedAdamWConfig`);
             false: LeRobot's `AdamWConfig`, exactly `act`'s optimiser.
+        ema_decay: Keep an exponential moving average of the trainable weights, updated after every
+            optimiser step (`policy.update()`, which `lerobot-train` calls), with this ceiling on its decay
+            (warm-up `1 - (1 + n)^(-3/4)` at update n); the policy predicts with the average in eval mode,
+            and trains its own weights in train mode. Both are saved in `model.safetensors`. None (default,
+            ACT's and the paper's): no average, the policy predicts with the weights of the last step.
     """
 
     # Tactile branch.
@@ -156,6 +161,7 @@ class ACTLVTGConfig(ACTConfig):
     action_feature_names: list[str] | None = None
     # Training.
     optimizer_fused: bool = True
+    ema_decay: float | None = None
 
     def __post_init__(self):
         super().__post_init__()
@@ -185,6 +191,10 @@ class ACTLVTGConfig(ACTConfig):
             raise ValueError(
                 f"`relative_action_anchor={self.relative_action_anchor!r}` anchors the "
                 '`relative_action_joints`, which are empty: name them (e.g. ["gripper"]) or leave the anchor.'
+            )
+        if self.ema_decay is not None and not 0.0 < self.ema_decay < 1.0:
+            raise ValueError(
+                f"`ema_decay` must lie strictly between 0 and 1 (or be null). Got {self.ema_decay}."
             )
         if self.input_image_size is not None and len(self.input_image_size) != 2:
             raise ValueError(f"`input_image_size` must be [height, width]. Got {self.input_image_size}.")

@@ -21,7 +21,8 @@ What changes from upstream `lerobot/policies/act/modeling_act.py` (v0.6.1), whic
   and `predict_action_chunk` to train on state-relative targets and hand out absolute ones
   (`relative_actions.py`); `select_action` (queue or temporal ensembling) is ACT's, except that the
   `reactive_action_joints` skip the ensembling; `get_optim_params` is ACT's (a frozen encoder has no
-  trainable parameters, so it gets no LR group).
+  trainable parameters, so it gets no LR group); with `ema_decay` it keeps a moving average of the
+  trainable weights and predicts with it in eval mode (`weight_average.py`).
 """
 
 from __future__ import annotations
@@ -58,6 +59,7 @@ from lerobot_lvtg.policies.act_lvtg.relative_actions import (
     resolve_action_dims,
 )
 from lerobot_lvtg.policies.act_lvtg.steps_act_lvtg import raw_input_key
+from lerobot_lvtg.policies.act_lvtg.weight_average import WeightAverage
 
 logger = logging.getLogger(__name__)
 
@@ -472,16 +474,25 @@ class ACTLVTGPolicy(ACTPolicy):
             self.temporal_ensembler = ACTTemporalEnsembler(config.temporal_ensemble_coeff, config.chunk_size)
         self.reactive_dims = self._resolve_reactive_dims()
         self.loss_weights = self._resolve_loss_weights()
+        self.weight_average = None
+        if config.ema_decay is not None:
+            trainable = {name: p for name, p in self.model.named_parameters() if p.requires_grad}
+            self.weight_average = WeightAverage(trainable, config.ema_decay)
         self._weight_layout = torch.contiguous_format
         self.reset()
 
     def train(self, mode: bool = True) -> ACTLVTGPolicy:
-        """`nn.Module.train`, and the convolution weights' layout that goes with it: channels-last in eval
-        mode on CPU (`inference_channels_last`), PyTorch's default otherwise. `ACTPolicy.select_action`
-        calls `eval()` every step, so a layout already in place is left alone."""
+        """`nn.Module.train`, and the weights that go with it: the averaged weights in eval mode
+        (`ema_decay`), and the convolution weights channels-last in eval mode on CPU
+        (`inference_channels_last`). `ACTPolicy.select_action` calls `eval()` every step, so what is
+        already in place is left alone."""
         super().train(mode)
         if not hasattr(self, "_weight_layout"):  # during __init__
             return self
+        if self.weight_average is not None and mode:
+            self.weight_average.restore()
+        elif self.weight_average is not None:
+            self.weight_average.apply()
         inference_cl = not mode and self._on_cpu() and self.config.inference_channels_last
         layout = torch.channels_last if inference_cl else torch.contiguous_format
         if layout != self._weight_layout:
@@ -552,6 +563,23 @@ class ACTLVTGPolicy(ACTPolicy):
         finally:
             for hook in hooks:
                 hook.remove()
+
+    def update(self) -> None:
+        """Called by `lerobot-train` after every optimiser step: moves the weight average (`ema_decay`)."""
+        if self.weight_average is not None:
+            self.weight_average.update()
+
+    def _save_pretrained(self, save_directory, state_dict=None) -> None:
+        """LeRobot's save, always with the trained weights as the parameters and their average in the
+        buffers, whichever mode the policy is in, so that loading and `--resume` read them the same way."""
+        averaged = self.weight_average is not None and self.weight_average.applied
+        if averaged:
+            self.weight_average.restore()
+        try:
+            super()._save_pretrained(save_directory, state_dict=state_dict)
+        finally:
+            if averaged:
+                self.weight_average.apply()
 
     def reset(self):
         """ACT's `reset` (action queue, temporal ensembler), and no previous command: the next chunk of an
