@@ -13,7 +13,9 @@ inference, a reactive policy runs `select_action` every control step: every mode
 `pretrained` within 1.3x of `act` with the same image streams; the frozen encoder runs with its batch norms
 folded, against the unfolded encoder in the same run, the convolutions channels-last
 (`inference_channels_last`), against PyTorch's default layout, and on PyTorch's native kernels
-(`inference_native_convolutions`), against oneDNN's, each in the same run.
+(`inference_native_convolutions`), against oneDNN's, each in the same run. Each `select_action`'s FLOPs
+(PyTorch's counter) are set against the rate a large matrix product sustains in the same run: the latency
+that the same arithmetic would take at that rate, the floor that kernel work alone can approach.
 
 Usage:
 
@@ -185,6 +187,26 @@ def select_action(policy, batch) -> None:
         policy.select_action({k: v[:1] for k, v in batch.items() if k.startswith("observation.")})
 
 
+def select_action_gflop(policy, batch) -> float:
+    """Floating-point operations of one `select_action` (PyTorch's FLOP counter: convolutions and matrix
+    products, 2 per multiply-add), the compute floor that its latency is set against."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:
+        select_action(policy, batch)
+    return counter.get_total_flops() / 1e9
+
+
+def gemm_gflop_per_s(device, size: int = 1024, rounds: int = 10) -> float:
+    """What this machine's matrix product sustains (median of `rounds` square float32 products): the rate
+    at which a network of convolutions and matrix products could at best run its FLOPs."""
+    import torch
+
+    a, b = torch.randn(size, size, device=device), torch.randn(size, size, device=device)
+    times = [_timed(lambda: torch.mm(a, b), device) for _ in range(rounds + 1)][1:]
+    return 2 * size**3 / statistics.median(times) / 1e9
+
+
 def time_cases(args) -> dict:
     """Step time and select_action latency of every case, interleaved round-robin in one process so
     that load from other processes on a shared machine hits every case alike; medians over rounds."""
@@ -208,11 +230,16 @@ def time_cases(args) -> dict:
                 steps[name].append(dt_step)
                 latency[name].append(dt_sel)
         print(f"  round {r + 1}/{args.warmup + args.rounds}", flush=True)
+    gflop = {name: select_action_gflop(policy, batch) for name, (policy, batch, _) in built.items()}
+    gemm = gemm_gflop_per_s(device)
     return {
         name: {
             "step_s_median": statistics.median(steps[name]),
             "step_s_min": min(steps[name]),
             "select_action_s_median": statistics.median(latency[name]),
+            "select_action_gflop": gflop[name],
+            "select_action_gflop_per_s": gflop[name] / statistics.median(latency[name]),
+            "select_action_floor_s": gflop[name] / gemm,
             "trainable_params_m": sum(p.numel() for p in built[name][0].parameters() if p.requires_grad)
             / 1e6,
         }
@@ -312,7 +339,7 @@ def main() -> None:
         f"{args.rounds} interleaved rounds"
     )
     print(f"{'configuration':<32}{'step s':>8}{'x act':>7}{'x act+cams':>11}{'(min: x act':>12}{'x act+cams)':>12}"
-          f"{'select_action s':>16}{'peak MB':>9}{'train. M':>9}")  # fmt: skip
+          f"{'select_action s':>16}{'GFLOP':>7}{'GFLOP/s':>8}{'peak MB':>9}{'train. M':>9}")  # fmt: skip
     for name, r in results.items():
         for stat in ("median", "min"):
             r[f"step_vs_act_rgb_{stat}"] = r[f"step_s_{stat}"] / base[stat]
@@ -321,6 +348,7 @@ def main() -> None:
             f"{name:<32}{r['step_s_median']:>8.3f}{r['step_vs_act_rgb_median']:>7.2f}"
             f"{r['step_vs_act_same_streams_median']:>11.2f}{r['step_vs_act_rgb_min']:>12.2f}"
             f"{r['step_vs_act_same_streams_min']:>12.2f}{r['select_action_s_median']:>16.4f}"
+            f"{r['select_action_gflop']:>7.2f}{r['select_action_gflop_per_s']:>8.1f}"
             f"{r['peak_memory_mb']:>9.0f}{r['trainable_params_m']:>9.2f}"
         )
     pre, cached = results["act_lvtg pretrained"], results["act_lvtg pretrained + cache"]
@@ -332,6 +360,11 @@ def main() -> None:
         f"{unfolded['select_action_s_median'] * 1e3:.1f} ms (x{unfolded['select_action_s_median'] / pre['select_action_s_median']:.2f}), "
         f"act with the same streams {same_latency * 1e3:.1f} ms"
     )
+    for mode in ("none", "raw", "pretrained"):
+        r = results[f"act_lvtg {mode}"]
+        print(f"select_action {mode}: {r['select_action_gflop']:.2f} GFLOP in {r['select_action_s_median'] * 1e3:.1f} ms "
+              f"({r['select_action_gflop_per_s']:.0f} GFLOP/s); at the matrix-product rate of this machine "
+              f"{r['select_action_floor_s'] * 1e3:.1f} ms")  # fmt: skip
     for mode in ("raw", "pretrained"):
         ours = latency[f"act_lvtg {mode}"]  # channels-last, native convolutions: the defaults
         default = latency[f"act_lvtg {mode}, default layout"]

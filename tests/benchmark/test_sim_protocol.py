@@ -183,3 +183,10 @@ def test_budget_passes_the_relative_action_anchor_and_checks_it():
         ProtocolBudget(relative_action_anchor="chunk_start")
     with pytest.raises(ValueError, match="anchors the `relative_action_joints`, which are empty"):
         ProtocolBudget(relative_action_anchor="previous_action", relative_action_joints=[])
+
+
+def test_budget_passes_the_weight_average_and_checks_it():
+    assert "--policy.ema_decay=0.999" in ProtocolBudget(ema_decay=0.999).policy_args()
+    assert "--policy.ema_decay=null" in ProtocolBudget().policy_args()
+    with pytest.raises(ValueError, match="`ema_decay` must lie strictly between 0 and 1"):
+        ProtocolBudget(ema_decay=1.5)
