@@ -2,8 +2,8 @@
 
 Behaviour cloning's closed-loop success swings widely between neighbouring checkpoints of one run, while
 the training loss barely moves: each SGD step shifts the policy's action in states the demonstrations do
-not cover. Averaging the weights over the last few hundred steps removes most of that noise (the EMA of
-Polyak and Juditsky; the warm-up schedule `1 - (1 + n)^(-power)` is the one diffusion policies use).
+not cover. An exponential moving average of the weights over the last few hundred steps smooths that
+noise out (the warm-up schedule `1 - (1 + n)^(-power)` is the one diffusion-policy trainers use).
 
 The average lives in buffers, so it travels in `model.safetensors` and through `--resume` with everything
 else; the owner swaps it into the live parameters while it is in eval mode (`apply` / `restore`).
