@@ -232,13 +232,14 @@ def time_cases(args) -> dict:
         print(f"  round {r + 1}/{args.warmup + args.rounds}", flush=True)
     gflop = {name: select_action_gflop(policy, batch) for name, (policy, batch, _) in built.items()}
     gemm = gemm_gflop_per_s(device)
+    median_latency = {name: statistics.median(latency[name]) for name in CASES}
     return {
         name: {
             "step_s_median": statistics.median(steps[name]),
             "step_s_min": min(steps[name]),
-            "select_action_s_median": statistics.median(latency[name]),
+            "select_action_s_median": median_latency[name],
             "select_action_gflop": gflop[name],
-            "select_action_gflop_per_s": gflop[name] / statistics.median(latency[name]),
+            "select_action_gflop_per_s": gflop[name] / median_latency[name],
             "select_action_floor_s": gflop[name] / gemm,
             "trainable_params_m": sum(p.numel() for p in built[name][0].parameters() if p.requires_grad)
             / 1e6,

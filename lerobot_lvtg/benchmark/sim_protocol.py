@@ -179,8 +179,8 @@ class ProtocolBudget:
                 "`reactive_action_joints` act on a fresh chunk every step, which needs temporal ensembling: "
                 "set `temporal_ensemble_coeff` or `reactive_action_joints=[]`."
             )
-        # The policy config's own checks of the anchor and the average, before anything runs (imported here: this module
-        # stays free of torch at import).
+        # The policy config's own checks of the anchor and the average, before anything runs (imported
+        # here: this module stays free of torch at import).
         from lerobot_lvtg.policies.act_lvtg.configuration_act_lvtg import ACTLVTGConfig
 
         ACTLVTGConfig(

@@ -87,6 +87,26 @@ TINY_TRAIN_ARGS = [
 ]
 
 
+def tiny_raw_train_args(dataset_root: Path) -> list[str]:
+    """`lerobot-train` arguments of the tiny raw-mode `act_lvtg` on the synthetic dataset at `dataset_root`
+    (offline, no workers), without steps or output folder."""
+    return [
+        "--policy.type=act_lvtg",
+        "--policy.tactile_mode=raw",
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+        "--policy.pretrained_backbone_weights=null",
+        "--policy.n_encoder_layers=1",
+        "--policy.n_decoder_layers=1",
+        "--policy.n_vae_encoder_layers=1",
+        "--dataset.repo_id=local/lvtg_synthetic",
+        f"--dataset.root={dataset_root}",
+        "--num_workers=0",
+        "--wandb.enable=false",
+        *TINY_TRAIN_ARGS,
+    ]
+
+
 def train_env(tmp: Path) -> dict[str, str]:
     """An offline environment for LeRobot commands, with its LeRobot home under `tmp`."""
     return {

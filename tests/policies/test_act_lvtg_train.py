@@ -13,7 +13,7 @@ import textwrap
 
 import pytest
 import torch
-from act_lvtg_helpers import TINY_TRAIN_ARGS, lerobot_train, train_env
+from act_lvtg_helpers import lerobot_train, tiny_raw_train_args, train_env
 from safetensors.torch import load_file
 
 from lerobot_lvtg.datasets.synthetic import TACTILE_LEFT_KEY, TACTILE_RIGHT_KEY
@@ -25,19 +25,7 @@ def trained(tmp_path_factory, synthetic_dataset):
     tmp = tmp_path_factory.mktemp("act_lvtg_train")
     out_dir = tmp / "run"
     args = [
-        "--policy.type=act_lvtg",
-        "--policy.tactile_mode=raw",
-        "--policy.device=cpu",
-        "--policy.push_to_hub=false",
-        "--policy.pretrained_backbone_weights=null",
-        "--policy.n_encoder_layers=1",
-        "--policy.n_decoder_layers=1",
-        "--policy.n_vae_encoder_layers=1",
-        "--dataset.repo_id=local/lvtg_synthetic",
-        f"--dataset.root={synthetic_dataset.root}",
-        "--num_workers=0",
-        "--wandb.enable=false",
-        *TINY_TRAIN_ARGS,
+        *tiny_raw_train_args(synthetic_dataset.root),
         "--steps=4",
         "--save_freq=2",
         f"--output_dir={out_dir}",

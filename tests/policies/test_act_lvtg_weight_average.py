@@ -6,7 +6,7 @@ import shutil
 
 import pytest
 import torch
-from act_lvtg_helpers import TINY_TRAIN_ARGS, lerobot_train, random_batch, tiny_lvtg_config
+from act_lvtg_helpers import lerobot_train, random_batch, tiny_lvtg_config, tiny_raw_train_args
 from safetensors.torch import load_file
 
 from lerobot_lvtg.policies.act_lvtg.modeling_act_lvtg import ACTLVTGPolicy
@@ -114,20 +114,8 @@ def test_without_a_decay_there_is_no_average():
 def test_lerobot_train_moves_the_average_every_step_and_resumes_it(tmp_path, synthetic_dataset):
     out_dir = tmp_path / "run"
     args = [
-        "--policy.type=act_lvtg",
-        "--policy.tactile_mode=raw",
-        "--policy.device=cpu",
-        "--policy.push_to_hub=false",
-        "--policy.pretrained_backbone_weights=null",
-        "--policy.n_encoder_layers=1",
-        "--policy.n_decoder_layers=1",
-        "--policy.n_vae_encoder_layers=1",
+        *tiny_raw_train_args(synthetic_dataset.root),
         f"--policy.ema_decay={DECAY}",
-        "--dataset.repo_id=local/lvtg_synthetic",
-        f"--dataset.root={synthetic_dataset.root}",
-        "--num_workers=0",
-        "--wandb.enable=false",
-        *TINY_TRAIN_ARGS,
         "--steps=3",
         "--save_freq=2",
         f"--output_dir={out_dir}",

@@ -20,15 +20,14 @@ class WeightAverage(nn.Module):
 
     Args:
         parameters: The named parameters to average (the trainable ones; frozen weights need none).
-        max_decay: Ceiling of the per-step decay: the average spans about 1 / (1 - decay) steps.
+        max_decay: Ceiling of the per-step decay, in (0, 1) (`ACTLVTGConfig` checks `ema_decay`): the
+            average spans about 1 / (1 - decay) steps.
         power: Warm-up exponent: the decay at update n is min(max_decay, 1 - (1 + n)^(-power)), so the
             first updates follow the weights closely and the window widens as training settles.
     """
 
     def __init__(self, parameters: dict[str, nn.Parameter], max_decay: float, power: float = 0.75):
         super().__init__()
-        if not 0.0 < max_decay < 1.0:
-            raise ValueError(f"`ema_decay` must lie strictly between 0 and 1, got {max_decay}.")
         self.max_decay = max_decay
         self.power = power
         self._live = list(parameters.values())
