@@ -85,6 +85,12 @@ def main() -> None:
     ap.add_argument("--relative_action_joints", nargs="*", help="relative action dims (none: absolute)")
     ap.add_argument("--relative_action_anchor", help="their anchor: state or previous_action")
     ap.add_argument(
+        "--previous_action_token",
+        action="store_true",
+        default=None,
+        help="give the policies the previous command's lead over the state as a token",
+    )
+    ap.add_argument(
         "--reactive_action_joints",
         nargs="*",
         help="action dims left out of the ensembling (none: all ensembled)",
@@ -120,7 +126,7 @@ def main() -> None:
     overridden = False
     for key in ("demos", "heldout_demos", "pretrain_steps", "train_steps", "eval_episodes", "curve_points",
                 "curve_episodes", "execution_episodes", "chunk_size", "n_action_steps", "variants",
-                "relative_action_joints", "relative_action_anchor", "reactive_action_joints", "action_loss_weights", "trainer", "execution_modes",
+                "relative_action_joints", "relative_action_anchor", "previous_action_token", "reactive_action_joints", "action_loss_weights", "trainer", "execution_modes",
                 "execution_variants", "demo_action_noise", "demo_action_noise_correlation"):  # fmt: skip
         if getattr(args, key) is not None:
             p[key] = getattr(args, key)

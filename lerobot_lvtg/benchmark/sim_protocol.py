@@ -111,6 +111,8 @@ class ProtocolBudget:
         relative_action_joints: `act_lvtg`'s relative action dimensions, by name ([] = absolute).
         relative_action_anchor: What they are offsets from: "state" (at the chunk's start) or
             "previous_action" (the command one control step before).
+        previous_action_token: `act_lvtg`'s `previous_action_token`: an encoder token for the previous
+            command's lead over the state on the relative action dimensions.
         reactive_action_joints: Action dimensions that skip the temporal ensembling and act on the newest
             chunk alone ([] = every dimension ensembled, ACT's way).
         action_loss_weights: Weights of ACT's L1 loss per action dimension, by name ({} = unweighted).
@@ -156,6 +158,7 @@ class ProtocolBudget:
     n_action_steps: int = 1
     relative_action_joints: list[str] = field(default_factory=lambda: ["gripper"])
     relative_action_anchor: str = "state"
+    previous_action_token: bool = False
     reactive_action_joints: list[str] = field(default_factory=lambda: ["gripper"])
     action_loss_weights: dict[str, float] = field(default_factory=lambda: {"gripper": 4.0})
     ema_decay: float | None = None
@@ -186,6 +189,7 @@ class ProtocolBudget:
         ACTLVTGConfig(
             relative_action_joints=self.relative_action_joints,
             relative_action_anchor=self.relative_action_anchor,
+            previous_action_token=self.previous_action_token,
             ema_decay=self.ema_decay,
         )
         if self.execution_episodes is not None and self.execution_episodes < 1:
@@ -235,6 +239,7 @@ class ProtocolBudget:
             # JSON lists: draccus reads a bare [gripper] only without a config file (not after --policy.path).
             f"--policy.relative_action_joints={json.dumps(self.relative_action_joints)}",
             f"--policy.relative_action_anchor={self.relative_action_anchor}",
+            f"--policy.previous_action_token={str(self.previous_action_token).lower()}",
             f"--policy.reactive_action_joints={json.dumps(self.reactive_action_joints)}",
             f"--policy.action_loss_weights={json.dumps(self.action_loss_weights)}",
             f"--policy.ema_decay={'null' if self.ema_decay is None else self.ema_decay}",

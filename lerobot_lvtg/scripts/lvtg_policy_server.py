@@ -127,13 +127,13 @@ class LVTGPolicyServer(policy_server.PolicyServer):
             raise UsageError(
                 f"`policy_type`: the checkpoint {path} is a {saved.type!r} policy, not {specs.policy_type!r}"
             )
-        if getattr(saved, "anchors_at_previous_action", False):
+        if getattr(saved, "uses_previous_action", False):
             # Chunks are predicted from observations alone here; the client merges them as it likes.
             raise UsageError(
-                f"`pretrained_name_or_path`: the checkpoint {path} predicts offsets from the previous command "
-                "(`relative_action_anchor='previous_action'`), which LeRobot's async inference does not send "
-                "with an observation; run it with lerobot-rollout or lerobot-record, or train it with "
-                "`relative_action_anchor=state`"
+                f"`pretrained_name_or_path`: the checkpoint {path} reads the previous command "
+                "(`relative_action_anchor='previous_action'` or `previous_action_token=true`), which LeRobot's "
+                "async inference does not send with an observation; run it with lerobot-rollout or "
+                "lerobot-record, or train it with `relative_action_anchor=state` and no previous-action token"
             )
 
     def _frame_check(self) -> TactileFrameCheckStep | None:

@@ -185,6 +185,13 @@ def test_budget_passes_the_relative_action_anchor_and_checks_it():
         ProtocolBudget(relative_action_anchor="previous_action", relative_action_joints=[])
 
 
+def test_budget_passes_the_previous_action_token_and_checks_it():
+    assert "--policy.previous_action_token=true" in ProtocolBudget(previous_action_token=True).policy_args()
+    assert "--policy.previous_action_token=false" in ProtocolBudget().policy_args()
+    with pytest.raises(ValueError, match="`previous_action_token=true` encodes the previous command"):
+        ProtocolBudget(previous_action_token=True, relative_action_joints=[])
+
+
 def test_budget_passes_the_weight_average_and_checks_it():
     assert "--policy.ema_decay=0.999" in ProtocolBudget(ema_decay=0.999).policy_args()
     assert "--policy.ema_decay=null" in ProtocolBudget().policy_args()

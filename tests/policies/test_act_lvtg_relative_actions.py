@@ -15,6 +15,7 @@ from lerobot_lvtg.policies.act_lvtg.configuration_act_lvtg import ACTLVTGConfig
 from lerobot_lvtg.policies.act_lvtg.modeling_act_lvtg import ACTLVTGPolicy, split_previous_action
 from lerobot_lvtg.policies.act_lvtg.relative_actions import (
     RelativeActionCodec,
+    command_lead_statistics,
     offset_statistics,
     read_episode_columns,
     resolve_action_dims,
@@ -368,3 +369,115 @@ def test_offline_evaluation_anchors_each_frame_at_its_previous_action(commanded_
     expected = (total / count).tolist()
     assert result["frames"] == end - first
     assert result["action_mae_per_dim"] == pytest.approx(expected, rel=1e-4, abs=1e-6)
+
+
+# --- The previous command as an encoder token (`previous_action_token`) ---
+
+
+def _record_leads(policy) -> list:
+    """The raw leads the policy's previous-command token receives, one (B, n) tensor per call."""
+    seen = []
+    policy.model.command_token.register_forward_pre_hook(lambda module, args: seen.append(args[0].clone()))
+    return seen
+
+
+def test_command_lead_statistics_match_a_direct_computation():
+    rng = np.random.default_rng(2)
+    states = [rng.normal(size=(n, 3)) for n in (5, 1, 7)]
+    actions = [rng.normal(size=(len(s), 3)) for s in states]
+    mean, std = command_lead_statistics(states, actions, dims=[0, 2])
+    leads = [
+        (a[t - 1, [0, 2]] if t > 0 else s[0, [0, 2]]) - s[t, [0, 2]]  # zero at an episode's first frame
+        for s, a in zip(states, actions, strict=True)
+        for t in range(len(a))
+    ]
+    np.testing.assert_allclose(mean, np.mean(leads, 0), atol=1e-12)
+    np.testing.assert_allclose(std, np.std(leads, 0), atol=1e-12)
+
+
+def test_previous_action_token_is_validated():
+    with pytest.raises(ValueError, match="`previous_action_token=true` encodes the previous command"):
+        ACTLVTGConfig(**TINY_ACT, previous_action_token=True)
+    cfg = ACTLVTGConfig(**{**TINY_ACT, "chunk_size": 4, "n_action_steps": 4},
+                        relative_action_joints=["gripper"], previous_action_token=True)  # fmt: skip
+    assert cfg.relative_action_anchor == "state" and cfg.action_delta_indices == [-1, 0, 1, 2, 3]
+
+
+def test_token_training_reads_the_dataset_lead_and_keeps_the_state_anchor(commanded_dataset):
+    """Under the state anchor with the token, a LeRobotDataset batch trains on targets anchored at the state
+    (computed here from the dataset's rows) while the token receives action[t - 1] - state[t] (zero at an
+    episode's first frame); its statistics are the dataset's."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    policy, pre, _, meta = _relative_policy(commanded_dataset, use_vae=False, previous_action_token=True)
+    grip = JOINT_NAMES.index("gripper")
+    states, actions = read_episode_columns(meta.root, OBS_STATE, ACTION)
+    lead_mean, lead_std = command_lead_statistics(states, actions, [grip])
+    token = policy.model.command_token
+    torch.testing.assert_close(token.lead_mean, torch.tensor(lead_mean, dtype=torch.float32))
+    torch.testing.assert_close(token.lead_std, torch.tensor(lead_std, dtype=torch.float32))
+
+    chunk, fps = policy.config.chunk_size, meta.fps
+    windows = LeRobotDataset(
+        meta.repo_id,
+        root=meta.root,
+        delta_timestamps={ACTION: [i / fps for i in policy.config.action_delta_indices]},
+    )
+    rows = LeRobotDataset(meta.repo_id, root=meta.root)
+    first = int(meta.episodes["dataset_from_index"][1])
+    frames = [first, first + 3]
+    items = [windows[i] for i in frames]
+    batch = {
+        k: torch.stack([it[k] for it in items]) for k in items[0] if isinstance(items[0][k], torch.Tensor)
+    }
+    processed = pre(dict(batch))
+    seen = _record_leads(policy)
+    policy.train()
+    torch.manual_seed(0)  # the same dropout masks in both forward passes
+    loss, _ = policy.forward(processed)
+
+    expected_lead = torch.stack(
+        [
+            (rows[i][OBS_STATE][grip] if i == first else rows[i - 1][ACTION][grip]) - rows[i][OBS_STATE][grip]
+            for i in frames
+        ]
+    )[:, None]
+    assert len(seen) == 1 and float(expected_lead[1].abs()) > 1e-4  # the later frame's lead is not zero
+    torch.testing.assert_close(seen[0], expected_lead, atol=1e-5, rtol=0)
+
+    codec = policy.relative_actions
+    expected_target = processed[ACTION][:, 1:].clone()
+    for b, i in enumerate(frames):
+        for k in range(chunk):
+            raw = rows[i + k][ACTION][grip] - rows[i][OBS_STATE][grip]
+            expected_target[b, k, grip] = (raw - codec.offset_mean[k, 0]) / codec.offset_std[k, 0]
+    inputs = dict(processed, **{ACTION: expected_target, "action_is_pad": processed["action_is_pad"][:, 1:]})
+    inputs["observation.images"] = [processed[k] for k in policy.config.image_features]
+    inputs["action.previous_lead"] = expected_lead
+    torch.manual_seed(0)
+    predicted, _ = policy.model(inputs)
+    torch.testing.assert_close(loss, (predicted - expected_target).abs().mean(), atol=1e-5, rtol=1e-5)
+
+
+def test_token_at_inference_reads_the_command_select_action_returned(commanded_dataset, tmp_path):
+    """Step by step, the token receives the lead of the command the policy returned one step before over the
+    current state (zero after `reset`); a saved and reloaded checkpoint predicts the same chunks."""
+    policy, pre, post, meta = _relative_policy(
+        commanded_dataset, n_action_steps=1, relative_action_anchor="previous_action", previous_action_token=True
+    )
+    policy.eval()
+    grip = JOINT_NAMES.index("gripper")
+    seen = _record_leads(policy)
+    observations = [unbatched_observation(meta, seed=s) for s in range(3)]
+    returned = [post(policy.select_action(pre(obs)))[0, grip] for obs in observations]
+    expected = [0.0] + [float(returned[t - 1] - observations[t][OBS_STATE][grip]) for t in (1, 2)]
+    assert [round(float(lead), 6) for lead in torch.cat(seen)[:, 0]] == pytest.approx(expected, abs=1e-5)
+
+    policy.save_pretrained(tmp_path / "checkpoint")
+    reloaded = ACTLVTGPolicy.from_pretrained(tmp_path / "checkpoint")
+    for p in (policy, reloaded):
+        p.reset()
+        p.set_previous_action(pre(observations[0])[OBS_STATE].new_full((1, len(JOINT_NAMES)), 0.5))
+    batch = pre(observations[1])
+    torch.testing.assert_close(reloaded.predict_action_chunk(batch), policy.predict_action_chunk(batch))
+    torch.testing.assert_close(reloaded.model.command_token.lead_std, policy.model.command_token.lead_std)

@@ -109,6 +109,13 @@ class ACTLVTGConfig(ACTConfig):
             frame's previous action (`action_delta_indices` starts at -1), and the policy remembers what
             its `select_action` returned since the last `reset()`; `predict_action_chunk` called on its own
             anchors at the state unless `set_previous_action` was given one.
+        previous_action_token: Give the transformer encoder one more token: how far the previous command
+            leads the measured state on the `relative_action_joints`, action[t - 1] - state[t] (zero at an
+            episode's first step), standardised by its dataset statistics. Anchored at the previous
+            command, the network predicts offsets from a command it never sees; while a grip squeezes, that
+            lead is the squeeze depth. The dataset then yields each frame's previous action as with the
+            "previous_action" anchor, and `select_action` remembers its own. False (default, ACT's): no
+            such token.
         reactive_action_joints: Action dimensions, by name as in `relative_action_joints`, that temporal
             ensembling leaves out: they take the newest chunk's first action, predicted from the latest
             observation, while the others stay averaged over the overlapping chunks. Averaging a decision
@@ -156,6 +163,7 @@ class ACTLVTGConfig(ACTConfig):
     # Action targets.
     relative_action_joints: list[str] = field(default_factory=list)
     relative_action_anchor: str = "state"
+    previous_action_token: bool = False
     reactive_action_joints: list[str] = field(default_factory=list)
     action_loss_weights: dict[str, float] = field(default_factory=dict)
     action_feature_names: list[str] | None = None
@@ -192,6 +200,11 @@ class ACTLVTGConfig(ACTConfig):
                 f"`relative_action_anchor={self.relative_action_anchor!r}` anchors the "
                 '`relative_action_joints`, which are empty: name them (e.g. ["gripper"]) or leave the anchor.'
             )
+        if self.previous_action_token and not self.relative_action_joints:
+            raise ValueError(
+                "`previous_action_token=true` encodes the previous command on the `relative_action_joints`, "
+                'which are empty: name them (e.g. ["gripper"]).'
+            )
         if self.ema_decay is not None and not 0.0 < self.ema_decay < 1.0:
             raise ValueError(
                 f"`ema_decay` must lie strictly between 0 and 1 (or be null). Got {self.ema_decay}."
@@ -210,10 +223,15 @@ class ACTLVTGConfig(ACTConfig):
         return self.relative_action_anchor == "previous_action" and bool(self.relative_action_joints)
 
     @property
+    def uses_previous_action(self) -> bool:
+        """Whether the policy reads the previous command: as the anchor, or as an encoder token."""
+        return self.anchors_at_previous_action or self.previous_action_token
+
+    @property
     def action_delta_indices(self) -> list:
-        """ACT's chunk, preceded by the previous frame's action when it anchors the relative targets."""
+        """ACT's chunk, preceded by the previous frame's action when the policy reads it."""
         chunk = super().action_delta_indices
-        return [-1, *chunk] if self.anchors_at_previous_action else chunk
+        return [-1, *chunk] if self.uses_previous_action else chunk
 
     @property
     def tactile_features(self) -> dict[str, PolicyFeature]:

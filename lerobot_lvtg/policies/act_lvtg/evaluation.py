@@ -80,7 +80,7 @@ def evaluate_policy_offline(
             processed = pre(dict(batch))
             loss, _ = policy.forward(processed)
             l1_sum += float(loss)
-            if cfg.anchors_at_previous_action:  # the dataset's previous command anchors the prediction
+            if cfg.uses_previous_action:  # the dataset's previous command, as select_action remembers it
                 batch = dict(batch, **split_previous_action(batch, cfg.chunk_size))
                 previous = split_previous_action(processed, cfg.chunk_size)
                 policy.set_previous_action(previous[PREVIOUS_ACTION], previous[PREVIOUS_ACTION_VALID])

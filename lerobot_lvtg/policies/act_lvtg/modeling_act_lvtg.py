@@ -15,6 +15,8 @@ What changes from upstream `lerobot/policies/act/modeling_act.py` (v0.6.1), whic
       for the frozen visual embedding v = norm(g_v(f_v(I))) (paper Algorithm 1, z = concat(v, t, q); q is
       ACT's own state token).
     - "feature_map" adds, per tactile stream, its h*w layer-4 cells (e.g. 15*20 = 300 at 480x640).
+    - `previous_action_token` adds, last, one token for the previous command's lead over the state on
+      the relative action joints.
   Pooled is the default: it is the paper's design and keeps attention cost independent of the tactile
   resolution (300 extra tokens per finger at 480x640 would triple the encoder sequence).
 * `ACTLVTGPolicy(ACTPolicy)` swaps the model and, with `relative_action_joints`, wraps ACT's `forward`
@@ -52,8 +54,10 @@ from torchvision.ops.misc import FrozenBatchNorm2d
 
 from lerobot_lvtg.policies.act_lvtg.configuration_act_lvtg import ACTLVTGConfig
 from lerobot_lvtg.policies.act_lvtg.relative_actions import (
+    MIN_OFFSET_STD,
     RelativeActionCodec,
     check_state_alignment,
+    command_lead_statistics,
     offset_statistics,
     read_episode_columns,
     resolve_action_dims,
@@ -68,6 +72,12 @@ logger = logging.getLogger(__name__)
 _FROM_CHECKPOINT: contextvars.ContextVar[bool] = contextvars.ContextVar(
     "act_lvtg_from_checkpoint", default=False
 )
+
+# Batch keys of the previous command and whether a row has one, split off `ACTION` by `forward`, and of its
+# lead over the state (raw units) that `previous_action_token` encodes.
+PREVIOUS_ACTION = "action.previous"
+PREVIOUS_ACTION_VALID = "action.previous_valid"
+PREVIOUS_ACTION_LEAD = "action.previous_lead"
 
 
 @contextlib.contextmanager
@@ -286,6 +296,28 @@ class FrozenEncoderTokens(nn.Module):
         return tokens, torch.cat(pos), torch.tensor(is_tactile, device=tokens.device)
 
 
+class PreviousCommandToken(nn.Module):
+    """One encoder token for how far the previous command leads the measured state on the relative action
+    joints (`previous_action_token`), standardised by the training dataset's statistics (buffers, saved
+    with the weights)."""
+
+    def __init__(self, n_dims: int, dim_model: int):
+        super().__init__()
+        self.register_buffer("lead_mean", torch.zeros(n_dims))
+        self.register_buffer("lead_std", torch.ones(n_dims))
+        self.proj = nn.Linear(n_dims, dim_model)
+        self.pos_embed = nn.Embedding(1, dim_model)
+
+    def set_statistics(self, mean, std) -> None:
+        self.lead_mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
+        self.lead_std.copy_(torch.as_tensor(std, dtype=torch.float32).clamp_min(MIN_OFFSET_STD))
+
+    def forward(self, lead: Tensor) -> tuple[Tensor, Tensor]:
+        """`lead` (B, n) in raw units -> the token (1, B, D) and its positional embedding (1, 1, D)."""
+        standardised = (lead - self.lead_mean) / self.lead_std
+        return self.proj(standardised.to(self.proj.weight.dtype))[None], self.pos_embed.weight[:, None]
+
+
 def load_tactile_encoder(config: ACTLVTGConfig) -> nn.Module:
     """The LVTG encoder for "pretrained" mode, checked against the policy's inputs.
 
@@ -366,8 +398,14 @@ class ACTLVTG(ACT):
             self.tactile_branch = RawTactileTokens(config, weights)
         elif config.tactile_mode == "pretrained":
             self.tactile_branch = FrozenEncoderTokens(config, load_tactile_encoder(config))
+        self.command_token: PreviousCommandToken | None = None
+        if config.previous_action_token:
+            dims = resolve_action_dims(
+                config.relative_action_joints, config.action_feature_names, config.action_feature.shape[0]
+            )
+            self.command_token = PreviousCommandToken(len(dims), config.dim_model)
         self._extra: tuple[Tensor, Tensor] | None = None
-        if self.tactile_branch is not None:
+        if self.tactile_branch is not None or self.command_token is not None:
             self.encoder.register_forward_pre_hook(self._extend_encoder_input, with_kwargs=True)
             self.decoder.register_forward_pre_hook(self._extend_decoder_memory_pos, with_kwargs=True)
 
@@ -408,25 +446,35 @@ class ACTLVTG(ACT):
         return torch.where(is_tactile[:, None, None], ablated, tokens)
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, tuple[Tensor, Tensor] | tuple[None, None]]:
-        """ACT's forward with the tactile tokens added.
+        """ACT's forward with the tactile tokens (and the previous command's token) added.
 
-        `batch` is ACT's (see `ACT.forward`) plus each tactile key as a (B, 3, H_k, W_k) float image, and in
+        `batch` is ACT's (see `ACT.forward`) plus each tactile key as a (B, 3, H_k, W_k) float image, in
         "pretrained" mode the preprocessor's un-normalised copies of the encoder's inputs
-        (`observation.lvtg_raw.*`).
+        (`observation.lvtg_raw.*`), and with `previous_action_token` the previous command's lead over the
+        state (`PREVIOUS_ACTION_LEAD`, which the policy adds).
         """
-        if self.tactile_branch is None:
+        tokens, pos = [], []
+        if self.tactile_branch is not None:
+            tactile, tactile_pos, is_tactile = self.tactile_branch(batch)
+            tokens.append(self._apply_diagnostic(tactile, is_tactile))
+            pos.append(tactile_pos.to(tactile.dtype))
+        if self.command_token is not None:
+            if PREVIOUS_ACTION_LEAD not in batch:
+                raise ValueError(
+                    f"`previous_action_token=true` needs {PREVIOUS_ACTION_LEAD!r} in the batch, which "
+                    "`ACTLVTGPolicy.forward` and `predict_action_chunk` add: call the policy, not its model."
+                )
+            command, command_pos = self.command_token(batch[PREVIOUS_ACTION_LEAD])
+            tokens.append(command)
+            pos.append(command_pos.to(command.dtype))
+        if not tokens:
             return super().forward(batch)
-        tokens, pos, is_tactile = self.tactile_branch(batch)
-        self._extra = (self._apply_diagnostic(tokens, is_tactile), pos.to(tokens.dtype))
+        self._extra = (torch.cat(tokens), torch.cat(pos))
         try:
             return super().forward(batch)
         finally:
             self._extra = None
 
-
-# Batch keys of the previous command and whether a row has one, split off `ACTION` by `forward`.
-PREVIOUS_ACTION = "action.previous"
-PREVIOUS_ACTION_VALID = "action.previous_valid"
 
 
 def split_previous_action(batch: dict[str, Tensor], chunk_size: int) -> dict[str, Tensor]:
@@ -630,6 +678,8 @@ class ACTLVTGPolicy(ACTPolicy):
         check_state_alignment(dims, config.action_feature_names, state_names)
         states, actions = read_episode_columns(meta.root, OBS_STATE, ACTION)
         mean, std = offset_statistics(states, actions, dims, config.chunk_size, config.relative_action_anchor)
+        if self.model.command_token is not None:
+            self.model.command_token.set_statistics(*command_lead_statistics(states, actions, dims))
         codec.set_statistics(
             dataset_stats.get(ACTION),
             dataset_stats.get(OBS_STATE),
@@ -648,12 +698,14 @@ class ACTLVTGPolicy(ACTPolicy):
         dataset's `action_delta_indices` start at -1): that first step is the anchor, padded (and replaced
         by the state) at an episode's first frame.
         """
-        if self.config.anchors_at_previous_action and ACTION in batch:
+        if self.config.uses_previous_action and ACTION in batch:
             batch = dict(batch, **split_previous_action(batch, self.config.chunk_size))
+        previous = (batch.get(PREVIOUS_ACTION), batch.get(PREVIOUS_ACTION_VALID))
+        if self.model.command_token is not None:
+            batch = dict(batch, **{PREVIOUS_ACTION_LEAD: self._command_lead(batch[OBS_STATE], *previous)})
         if self.relative_actions is not None and ACTION in batch:
-            anchor = self.relative_actions.anchor(
-                batch[OBS_STATE], batch.get(PREVIOUS_ACTION), batch.get(PREVIOUS_ACTION_VALID)
-            )
+            anchor_at = previous if self.config.anchors_at_previous_action else (None, None)
+            anchor = self.relative_actions.anchor(batch[OBS_STATE], *anchor_at)
             batch = dict(batch, **{ACTION: self.relative_actions.encode(batch[ACTION], anchor)})
         if self.loss_weights is None or ACTION not in batch:
             return super().forward(batch)
@@ -678,15 +730,24 @@ class ACTLVTGPolicy(ACTPolicy):
     def predict_action_chunk(self, batch: dict[str, Tensor]) -> Tensor:
         """ACT's chunk, converted back to absolute targets with this chunk's own anchor state (before ACT's
         action queue or temporal ensembler sees it)."""
+        previous = (None, None)
+        if self.config.uses_previous_action and self._previous_action is not None:
+            previous = self._previous_action
+        if self.model.command_token is not None:
+            batch = dict(batch, **{PREVIOUS_ACTION_LEAD: self._command_lead(batch[OBS_STATE], *previous)})
         with self._inference_convolutions():
             actions = super().predict_action_chunk(batch)
         if self.relative_actions is not None:
-            previous, valid = (None, None)
-            if self.config.anchors_at_previous_action and self._previous_action is not None:
-                previous, valid = self._previous_action
-            anchor = self.relative_actions.anchor(batch[OBS_STATE], previous, valid)
+            anchor_at = previous if self.config.anchors_at_previous_action else (None, None)
+            anchor = self.relative_actions.anchor(batch[OBS_STATE], *anchor_at)
             actions = self.relative_actions.decode(actions, anchor)
         return actions
+
+    def _command_lead(self, state_n: Tensor, previous_n: Tensor | None, valid: Tensor | None) -> Tensor:
+        """(B, n) raw lead of the previous command over the state on the relative action joints; zero for
+        the rows without a previous command (an episode's first step, or none given)."""
+        codec = self.relative_actions
+        return codec.anchor(state_n, previous_n, valid) - codec.anchor(state_n)
 
     @classmethod
     def from_pretrained(cls, pretrained_name_or_path, *args, **kwargs):

@@ -126,6 +126,21 @@ def offset_statistics(
     return mean, std
 
 
+def command_lead_statistics(
+    states: list[np.ndarray], actions: list[np.ndarray], dims: list[int]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and std (len(dims),) of the previous command's lead over the state, action[t - 1, d] -
+    state[t, d] (zero at an episode's first frame), over every frame of every episode."""
+    leads = [
+        (anchor_series(state, action, "previous_action") - state)[:, dims].astype(np.float64)
+        for state, action in zip(states, actions, strict=True)
+    ]
+    if not leads:
+        raise ValueError("No episodes to compute the previous command's lead from.")
+    lead = np.concatenate(leads)
+    return lead.mean(0), lead.std(0)
+
+
 def read_episode_columns(root: str | Path, state_key: str, action_key: str) -> tuple[list, list]:
     """State and action arrays per episode from a LeRobot v3 dataset's parquet files (no images read)."""
     import pyarrow.parquet as pq
