@@ -463,7 +463,10 @@ def test_token_at_inference_reads_the_command_select_action_returned(commanded_d
     """Step by step, the token receives the lead of the command the policy returned one step before over the
     current state (zero after `reset`); a saved and reloaded checkpoint predicts the same chunks."""
     policy, pre, post, meta = _relative_policy(
-        commanded_dataset, n_action_steps=1, relative_action_anchor="previous_action", previous_action_token=True
+        commanded_dataset,
+        n_action_steps=1,
+        relative_action_anchor="previous_action",
+        previous_action_token=True,
     )
     policy.eval()
     grip = JOINT_NAMES.index("gripper")

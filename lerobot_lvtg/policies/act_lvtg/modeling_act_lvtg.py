@@ -476,7 +476,6 @@ class ACTLVTG(ACT):
             self._extra = None
 
 
-
 def split_previous_action(batch: dict[str, Tensor], chunk_size: int) -> dict[str, Tensor]:
     """`ACTION` (B, 1 + chunk, A) from `action_delta_indices` starting at -1 -> the chunk, its padding
     mask, and the previous command with its validity (not padded: the frame is not an episode's first).
