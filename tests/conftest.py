@@ -11,6 +11,15 @@ os.environ.setdefault("MUJOCO_GL", "osmesa")
 import pytest  # noqa: E402
 
 from lerobot_lvtg.datasets.synthetic import SyntheticLVTGSpec, build_synthetic_dataset  # noqa: E402
+from lerobot_lvtg.utils.scheduling import demote_realtime_threads  # noqa: E402
+
+
+@pytest.fixture(autouse=True)
+def _normal_scheduling():
+    """After each test, switch back any thread a video encoder made real-time (as root, SVT-AV1 does):
+    the subprocesses of later tests would inherit it and starve the machine."""
+    yield
+    demote_realtime_threads()
 
 
 @pytest.fixture(scope="session")

@@ -22,6 +22,7 @@ from lerobot_lvtg.constants import TACTILE_LEFT, TACTILE_RIGHT
 from lerobot_lvtg.data_import.errors import DataImportError
 from lerobot_lvtg.utils.io import StagedDir
 from lerobot_lvtg.utils.paths import require_writable_dir
+from lerobot_lvtg.utils.scheduling import demote_realtime_threads
 from lerobot_lvtg.utils.values import require_finite_frame
 
 IMPORT_REPORT_FILE = "lvtg_import.json"
@@ -184,6 +185,7 @@ class StagedDataset:
         """Close the current episode (no-op when it has no frames)."""
         if self._frames_in_episode:
             self.dataset.save_episode()
+            demote_realtime_threads()  # the video encoder's real-time threads (`utils/scheduling.py`)
             self.num_episodes += 1
             self._frames_in_episode = 0
 

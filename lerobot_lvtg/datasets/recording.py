@@ -54,6 +54,7 @@ from lerobot_lvtg.datasets.tactile_calibration import (
 from lerobot_lvtg.tactile.calibration import CalibrationError, TactileCalibration
 from lerobot_lvtg.utils.errors import UsageError
 from lerobot_lvtg.utils.io import write_json_atomic
+from lerobot_lvtg.utils.scheduling import demote_realtime_threads
 from lerobot_lvtg.utils.values import require_finite_frame
 
 logger = logging.getLogger(__name__)
@@ -266,6 +267,7 @@ def lvtg_recording_dataset_class(
 
         def save_episode(self, *args: Any, **kwargs: Any) -> None:
             super().save_episode(*args, **kwargs)
+            demote_realtime_threads()  # the video encoder's real-time threads (`utils/scheduling.py`)
             make_episode_durable(self)
 
         @classmethod

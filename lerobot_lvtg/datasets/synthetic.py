@@ -24,6 +24,7 @@ import numpy as np
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
 from lerobot_lvtg.constants import TACTILE_LEFT, TACTILE_RIGHT
+from lerobot_lvtg.utils.scheduling import demote_realtime_threads
 
 FRONT_KEY = f"{OBS_IMAGES}.front"
 TACTILE_LEFT_KEY = f"{OBS_IMAGES}.{TACTILE_LEFT}"
@@ -189,6 +190,7 @@ def build_synthetic_dataset(
             frame["task"] = task
             dataset.add_frame(frame)
         dataset.save_episode()
+        demote_realtime_threads()  # the video encoder's real-time threads (`utils/scheduling.py`)
     dataset.finalize()
     store_synthetic_calibrations(dataset.root, spec)
     return dataset

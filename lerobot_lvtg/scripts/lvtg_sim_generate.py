@@ -40,6 +40,7 @@ from lerobot_lvtg.utils.paths import (
     remove_stale_temp_dirs,
     require_writable_dir,
 )
+from lerobot_lvtg.utils.scheduling import demote_realtime_threads
 
 
 @dataclass
@@ -153,10 +154,12 @@ def write_shard(shard: dict, progress=None) -> list[dict]:
                     frame[f"{OBS_IMAGES}.{cam}"] = images[t]
                 dataset.add_frame(frame)
             dataset.save_episode()
+            demote_realtime_threads()  # the video encoder's real-time threads (`utils/scheduling.py`)
             outcomes.append(asdict(result))
     finally:
         dataset.finalize()
         env.close()
+        demote_realtime_threads()
     return outcomes
 
 

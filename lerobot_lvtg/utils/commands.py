@@ -7,6 +7,8 @@ from pathlib import Path
 
 from lerobot.utils.constants import CHECKPOINTS_DIR, LAST_CHECKPOINT_LINK, PRETRAINED_MODEL_DIR
 
+from lerobot_lvtg.utils.scheduling import demote_realtime_threads
+
 
 def last_pretrained_model(output_dir: str | Path) -> Path:
     """`<output_dir>/checkpoints/last/pretrained_model`: the final model of `lerobot-train` or `lvtg-pretrain`."""
@@ -33,6 +35,7 @@ def run_command(
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", **(extra_env or {})}
     if threads is not None:
         env.update(OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
+    demote_realtime_threads()  # a child inherits its parent thread's policy (`utils/scheduling.py`)
     t0 = time.perf_counter()
     with open(log, "a") as f:  # O_APPEND: commands running at the same time share the log safely
         f.write("$ " + " ".join(cmd) + "\n")
