@@ -248,7 +248,16 @@ def test_bad_policy_instructions_are_refused_by_name(server, checkpoints, change
     assert field in e.value.details()
 
 
-def test_a_policy_anchored_at_the_previous_command_is_refused_by_name(server, checkpoints, tmp_path):
+@pytest.mark.parametrize(
+    ("reads_previous", "option"),
+    [
+        ({"relative_action_anchor": "previous_action"}, "`relative_action_anchor='previous_action'`"),
+        ({"previous_action_token": True}, "`previous_action_token=true`"),
+    ],
+)
+def test_a_policy_that_reads_the_previous_command_is_refused_by_name(
+    server, checkpoints, tmp_path, reads_previous, option
+):
     """Async inference sends observations only: a checkpoint that needs the previous command is refused
     before it is loaded, the reason naming the option."""
     import shutil
@@ -260,7 +269,7 @@ def test_a_policy_anchored_at_the_previous_command_is_refused_by_name(server, ch
     anchored = tmp_path / "anchored"
     shutil.copytree(checkpoints["raw"], anchored)
     config = json.loads((anchored / "config.json").read_text())
-    config.update(relative_action_joints=["gripper"], relative_action_anchor="previous_action")
+    config.update(relative_action_joints=["gripper"], **reads_previous)
     (anchored / "config.json").write_text(json.dumps(config))
     specs = RemotePolicyConfig("act_lvtg", str(anchored), sim_dataset_features(), CHUNK, "cpu")
     with grpc.insecure_channel(server) as channel:
@@ -269,7 +278,7 @@ def test_a_policy_anchored_at_the_previous_command_is_refused_by_name(server, ch
         with pytest.raises(grpc.RpcError) as e:
             stub.SendPolicyInstructions(services_pb2.PolicySetup(data=pickle.dumps(specs)))
     assert e.value.code().name == "INVALID_ARGUMENT"
-    assert "`relative_action_anchor='previous_action'`" in e.value.details()
+    assert option in e.value.details()
 
 
 def test_default_host_is_loopback(tmp_path, monkeypatch):

@@ -7,7 +7,7 @@ import threading
 import pytest
 
 from lerobot_lvtg.utils.commands import run_command
-from lerobot_lvtg.utils.scheduling import demote_realtime_threads
+from lerobot_lvtg.utils.scheduling import REALTIME_POLICIES, demote_realtime_threads
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="Linux scheduling API")
 
@@ -97,6 +97,6 @@ def test_writing_a_video_dataset_leaves_no_realtime_thread(tmp_path, monkeypatch
     realtime = [
         tid
         for tid in map(int, os.listdir("/proc/self/task"))
-        if os.sched_getscheduler(tid) in (os.SCHED_FIFO, os.SCHED_RR)
+        if os.sched_getscheduler(tid) in REALTIME_POLICIES
     ]
     assert realtime == []
