@@ -29,7 +29,7 @@ from lerobot_lvtg.sim.configuration_lvtg_sim import LVTGSimEnvConfig
 from lerobot_lvtg.sim.metrics import episode_metrics, format_metrics
 from lerobot_lvtg.utils.errors import command
 from lerobot_lvtg.utils.io import write_json_atomic
-from lerobot_lvtg.utils.paths import require_local_or_hub_path, require_safetensors_file
+from lerobot_lvtg.utils.paths import require_local_or_hub_path
 
 CONTROLLERS = ("policy", "expert", "blind")
 
@@ -96,52 +96,17 @@ class SimEvalConfig:
 def evaluate_policy(cfg: SimEvalConfig, seeds, trace: list[dict] | None = None) -> list:
     """Roll a trained LeRobot policy out in the env, the way `lerobot-eval` does, keeping the sim's events;
     with `trace` (a list), every step's `lerobot_lvtg.sim.trace.step_record` is appended to it."""
-    import torch
-    from lerobot.envs.factory import make_env_pre_post_processors
-    from lerobot.envs.utils import preprocess_observation
-    from lerobot.policies.factory import make_policy, make_pre_post_processors
-
     from lerobot_lvtg.sim.env import LVTGSimEnv
-    from lerobot_lvtg.sim.rollout import EpisodeResult
-    from lerobot_lvtg.sim.trace import step_record
+    from lerobot_lvtg.sim.policy_rollout import SimPolicy, run_policy_episode
 
-    weights = Path(cfg.policy.pretrained_path) / "model.safetensors"
-    if weights.parent.is_dir():
-        require_safetensors_file(weights, "policy.path")
-    policy = make_policy(cfg=cfg.policy, env_cfg=cfg.env)
-    policy.eval()
-    pre, post = make_pre_post_processors(
-        policy_cfg=cfg.policy, pretrained_path=cfg.policy.pretrained_path,
-        preprocessor_overrides={"device_processor": {"device": str(policy.config.device)}},
-    )  # fmt: skip
-    env_pre, env_post = make_env_pre_post_processors(env_cfg=cfg.env, policy_cfg=cfg.policy)
+    policy = SimPolicy(cfg.policy, cfg.env)
     kwargs = dict(cfg.env.gym_kwargs)
     kwargs.pop("max_episode_steps")
     env = LVTGSimEnv(task=cfg.env.task, **kwargs)
-    results = []
     try:
-        for seed in seeds:
-            obs, info = env.reset(seed=int(seed))
-            policy.reset()
-            while True:
-                batched = {"agent_pos": obs["agent_pos"][None]}
-                if "pixels" in obs:
-                    batched["pixels"] = {k: v[None] for k, v in obs["pixels"].items()}
-                observation = preprocess_observation(batched)
-                observation["task"] = [env.task_description]
-                observation = pre(env_pre(observation))
-                with torch.inference_mode():
-                    action = policy.select_action(observation)
-                action = env_post({"action": post(action)})["action"].squeeze(0).cpu().numpy()
-                obs, _, terminated, truncated, info = env.step(action)
-                if trace is not None:
-                    trace.append(step_record(seed, action, obs, info, env))
-                if terminated or truncated:
-                    break
-            results.append(EpisodeResult.from_info(seed, info, env.sim_task.params))
+        return [run_policy_episode(env, policy, int(seed), trace)[0] for seed in seeds]
     finally:
         env.close()
-    return results
 
 
 def run(cfg: SimEvalConfig) -> dict:

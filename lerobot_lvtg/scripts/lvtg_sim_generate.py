@@ -117,6 +117,17 @@ def dataset_features(env_cfg: LVTGSimEnvConfig, video: bool) -> dict:
     return features
 
 
+def save_episode(dataset, frames: dict, task: str) -> None:
+    """Add one recorded episode (`run_episode(record=True)`'s frames) to `dataset` and save it."""
+    for t in range(len(frames[ACTION])):
+        frame = {OBS_STATE: frames["agent_pos"][t], ACTION: frames[ACTION][t], "task": task}
+        for cam, images in frames["pixels"].items():
+            frame[f"{OBS_IMAGES}.{cam}"] = images[t]
+        dataset.add_frame(frame)
+    dataset.save_episode()
+    demote_realtime_threads()  # the video encoder's real-time threads (`utils/scheduling.py`)
+
+
 def write_shard(shard: dict, progress=None) -> list[dict]:
     """Simulate and write one shard of episodes into its own `LeRobotDataset` (one per worker process).
 
@@ -148,13 +159,7 @@ def write_shard(shard: dict, progress=None) -> list[dict]:
                 progress.put(1)
             if shard["only_successful"] and not result.success:
                 continue
-            for t in range(len(frames[ACTION])):
-                frame = {OBS_STATE: frames["agent_pos"][t], ACTION: frames[ACTION][t], "task": shard["task"]}
-                for cam, images in frames["pixels"].items():
-                    frame[f"{OBS_IMAGES}.{cam}"] = images[t]
-                dataset.add_frame(frame)
-            dataset.save_episode()
-            demote_realtime_threads()  # the video encoder's real-time threads (`utils/scheduling.py`)
+            save_episode(dataset, frames, shard["task"])
             outcomes.append(asdict(result))
     finally:
         dataset.finalize()

@@ -23,6 +23,7 @@ REACH_STEPS = 15
 DESCEND_STEPS = 15
 FAST_CLOSE = 0.0015  # m per step, far from the object
 SLOW_ZONE = 0.003  # slow down this far before the (visible) object face: impacts break fragile objects
+COMMAND_TOLERANCE = 1e-6  # m: float32 rounding of a command (about 2e-9 m at 2 cm)
 
 
 class Controller(abc.ABC):
@@ -39,6 +40,14 @@ class Controller(abc.ABC):
     @abc.abstractmethod
     def act(self) -> np.ndarray:
         """The next absolute target [x, y, z, grip], float32 (4,)."""
+
+    def take_over(self, executed: np.ndarray) -> None:
+        """Adopt `executed`, the command another controller (a policy) ran on the previous step, as this
+        controller's own, so that the next `act()` is what it would command taking over in this state.
+
+        This is how an expert labels the states a policy visits (DAgger). The experts override it.
+        """
+        raise TypeError(f"{type(self).__name__} cannot take over from another controller")
 
 
 class _GraspLiftScript(Controller):
@@ -70,6 +79,16 @@ class _GraspLiftScript(Controller):
         self.y_error = float(self.rng.uniform(-self.position_error, self.position_error))
         self.face_error = float(self.rng.uniform(-self.position_error, self.position_error))
         self.y_shift = 0.0
+
+    def take_over(self, executed):
+        # Reach and descent are timed, the same from any state. While closing, the jaws and the hand's y
+        # continue from where they were commanded (touch then decides what comes next). Once the script
+        # has decided to lift, it keeps the grip it felt the force at: a grip that crept open or squeezed
+        # on is labelled back to it.
+        if self.task.state.step < REACH_STEPS + DESCEND_STEPS or self.lift_start is not None:
+            return
+        self.grip = float(executed[3])
+        self.y_shift = float(executed[1]) - (self.task.params["y"] + self.y_error)
 
     @abc.abstractmethod
     def close_step(self, normal: np.ndarray) -> bool:
@@ -108,7 +127,8 @@ class _GraspLiftScript(Controller):
     def approach(self) -> bool:
         """Close fast until the slow zone before the (estimated) object face; True once inside it."""
         slow_from = self.task.params["width"] / 2 + self.face_error + SLOW_ZONE + self.position_error
-        if self.grip > slow_from:
+        # The tolerance: a grip adopted from a float32 command (`take_over`) lands a hair above `slow_from`.
+        if self.grip > slow_from + COMMAND_TOLERANCE:
             self.grip = max(slow_from, self.grip - FAST_CLOSE)
             return False
         return True
@@ -195,6 +215,11 @@ class WipeExpert(Controller):
         self.x = self.task.STROKE[0]
         self.contact = False
         self.done = False
+
+    def take_over(self, executed):
+        # The stroke and the height servo continue from the commanded position; contact and the stroke's
+        # end stay the script's own decisions.
+        self.x, self.z = float(executed[0]), float(executed[2])
 
     def act(self):
         task: WipeTask = self.task  # type: ignore[assignment]
@@ -293,6 +318,9 @@ class StaleTouch(Controller):
     def reset(self):
         self.inner.reset()
         self._cache: dict | None = None
+
+    def take_over(self, executed):
+        self.inner.take_over(executed)
 
     def act(self):
         task, physics = self.task, self.task.physics

@@ -163,6 +163,47 @@ def test_relative_codec_survives_a_checkpoint_round_trip(synthetic_dataset, tmp_
     torch.testing.assert_close(loaded.predict_action_chunk(batch), policy.predict_action_chunk(batch))
 
 
+def test_fine_tuning_converts_with_the_new_datasets_normalisation(synthetic_dataset, tmp_path):
+    """`lerobot-train --policy.path=<checkpoint>` on another dataset re-normalises actions and states with
+    that dataset's statistics; the relative targets the policy then trains on must still be the raw
+    offsets action - state, standardised by the checkpoint's own offset statistics."""
+    import copy
+
+    from lerobot.configs.policies import PreTrainedConfig
+
+    policy, _, _, meta = _relative_policy(synthetic_dataset)
+    policy.save_pretrained(tmp_path)
+    new_meta = LeRobotDatasetMetadata(synthetic_dataset.repo_id, root=synthetic_dataset.root)
+    new_meta.stats = copy.deepcopy(meta.stats)
+    for key, shift in ((ACTION, 0.01), (OBS_STATE, -0.02)):
+        new_meta.stats[key]["mean"] = np.asarray(new_meta.stats[key]["mean"]) + shift
+        new_meta.stats[key]["std"] = np.asarray(new_meta.stats[key]["std"]) * 2.0
+    cfg = PreTrainedConfig.from_pretrained(tmp_path)
+    cfg.pretrained_path = tmp_path
+    tuned = make_policy(cfg, ds_meta=new_meta)  # what `lerobot-train` builds for a fine-tuning run
+
+    grip = JOINT_NAMES.index("gripper")
+    rng = np.random.default_rng(0)
+    raw_actions = rng.normal(0.03, 0.01, (1, 4, 7))
+    raw_state = rng.normal(0.03, 0.01, (1, 7))
+
+    def normalised(x, key):  # LeRobot's MEAN_STD normalisation with the new dataset's statistics
+        stats = new_meta.stats[key]
+        return torch.as_tensor((x - stats["mean"]) / (stats["std"] + 1e-8), dtype=torch.float32)
+
+    codec = tuned.relative_actions
+    encoded = codec.encode(normalised(raw_actions, ACTION), codec.anchor(normalised(raw_state, OBS_STATE)))
+    offsets = raw_actions[0, :, grip] - raw_state[0, grip]
+    expected = (
+        offsets - policy.relative_actions.offset_mean[:, 0].numpy()
+    ) / policy.relative_actions.offset_std[:, 0].numpy()
+    np.testing.assert_allclose(encoded[0, :, grip].numpy(), expected, rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(codec.offset_mean, policy.relative_actions.offset_mean)
+    # Loaded for inference (no dataset), the checkpoint's own normalisation stays.
+    loaded = ACTLVTGPolicy.from_pretrained(tmp_path)
+    torch.testing.assert_close(loaded.relative_actions.action_offset, policy.relative_actions.action_offset)
+
+
 @pytest.mark.parametrize("use_vae", [False, True])
 def test_action_loss_weights_weigh_acts_l1_per_dimension(synthetic_dataset, use_vae):
     """The weighted loss equals w * |target - prediction| averaged by hand, with the network's own

@@ -296,3 +296,88 @@ def test_robot_logs_an_ended_episode_and_starts_the_next_at_once(tmp_path, caplo
     finally:
         robot.disconnect()
         env.close()
+
+
+class _PredictActionPolicy:
+    """The `policy` fixture (LeRobot's `predict_action`) in the shape `run_policy_episode` drives."""
+
+    def __init__(self, policy):
+        self._act, self._reset = policy
+
+    def reset(self):
+        self._reset()
+
+    def act(self, obs, task_description):
+        return self._act(_frame(obs))
+
+
+def test_sim_dagger_appends_the_policys_episodes_labelled_by_the_expert(checkpoint, policy, tmp_path):
+    """`lvtg-sim-dagger`: the base demos come through unchanged, followed by one episode per seed in which
+    the policy drove and the actions are the expert's labels, equal to the same episodes run here with
+    LeRobot's own inference."""
+    from lerobot_lvtg.sim.policy_rollout import run_policy_episode
+
+    base = checkpoint.parents[3] / "demos"
+    root = tmp_path / "dagger"
+    length, seed = 40, 3_000_000
+    _run(
+        [
+            str(BIN / "lvtg-sim-dagger"),
+            f"--policy.path={checkpoint}",
+            "--policy.device=cpu",
+            f"--env.task={TASK}",
+            f"--env.image_size={IMAGE_SIZE}",
+            f"--env.episode_length={length}",
+            "--dataset.repo_id=local/sim_dagger",
+            f"--dataset.root={root}",
+            "--dataset.num_episodes=2",
+            "--dataset.video=false",
+            f"--base_dataset.root={base}",
+        ],
+        tmp_path,
+    )
+    out, demos = LeRobotDataset("local/sim_dagger", root=root), LeRobotDataset("local/sim_demos", root=base)
+    assert out.meta.total_episodes == demos.meta.total_episodes + 2 == 3
+    for i in range(demos.meta.total_frames):
+        for key in (OBS_STATE, ACTION, f"{OBS_IMAGES}.{TACTILE_LEFT}"):
+            torch.testing.assert_close(out[i][key], demos[i][key])
+    episodes = [
+        json.loads(line) for line in (root / "meta" / "lvtg_sim_episodes.jsonl").read_text().splitlines()
+    ]
+    assert [e["episode_index"] for e in episodes] == [0, 1, 2]
+    assert [e["seed"] for e in episodes[1:]] == [seed, seed + 1]
+    assert {e["controller"] for e in episodes[1:]} == {"policy, expert labels"}
+    assert (root / "meta" / "lvtg_calibration").is_dir()
+
+    env = LVTGSimEnv(TASK, image_size=IMAGE_SIZE, episode_length=length)
+    try:
+        for k, s in enumerate((seed, seed + 1)):
+            result, frames = run_policy_episode(env, _PredictActionPolicy(policy), s, expert_labels=True)
+            start = out.meta.episodes["dataset_from_index"][1 + k]
+            items = [out[start + t] for t in range(result.steps)]
+            assert out.meta.episodes["length"][1 + k] == result.steps == episodes[1 + k]["steps"]
+            np.testing.assert_allclose(
+                np.stack([it[ACTION].numpy() for it in items]), frames[ACTION], atol=1e-5
+            )
+            np.testing.assert_allclose(
+                np.stack([it[OBS_STATE].numpy() for it in items]), frames["agent_pos"], atol=1e-5
+            )
+    finally:
+        env.close()
+
+
+def test_sim_dagger_refuses_a_base_dataset_with_other_features(checkpoint, tmp_path):
+    from lerobot_lvtg.scripts.lvtg_sim_dagger import BaseDatasetConfig, SimDaggerConfig, dagger
+    from lerobot_lvtg.utils.errors import UsageError
+
+    cfg = PreTrainedConfig.from_pretrained(checkpoint)
+    cfg.pretrained_path = checkpoint
+    config = SimDaggerConfig(
+        env=LVTGSimEnvConfig(task=TASK, image_size=2 * IMAGE_SIZE),
+        policy=cfg,
+        dataset=GenerateDatasetConfig(repo_id="local/x", root=str(tmp_path / "out"), video=False),
+        base_dataset=BaseDatasetConfig(root=str(checkpoint.parents[3] / "demos")),
+    )
+    with pytest.raises(UsageError, match=r"observation\.images\.front"):
+        dagger(config)
+    assert not (tmp_path / "out").exists()

@@ -756,4 +756,18 @@ class ACTLVTGPolicy(ACTPolicy):
         id are all skipped: every weight comes from the checkpoint's `model.safetensors`.
         """
         with _building_from_checkpoint():
-            return super().from_pretrained(pretrained_name_or_path, *args, **kwargs)
+            policy = super().from_pretrained(pretrained_name_or_path, *args, **kwargs)
+        dataset_stats = kwargs.get("dataset_stats")
+        if policy.relative_actions is not None and dataset_stats is not None:
+            # Fine-tuning (`lerobot-train --policy.path=...`): LeRobot's `make_policy` passes the new dataset's
+            # statistics, and `lerobot-train` re-normalises with them (its overrides of the normalizer
+            # steps). The codec must undo that same normalisation, or every relative target is shifted by
+            # the difference of the two datasets' means; the offsets' standardisation stays the model's.
+            config = policy.config
+            policy.relative_actions.set_normalisation(
+                dataset_stats.get(ACTION),
+                dataset_stats.get(OBS_STATE),
+                config.normalization_mapping.get("ACTION", NormalizationMode.IDENTITY),
+                config.normalization_mapping.get("STATE", NormalizationMode.IDENTITY),
+            )
+        return policy

@@ -221,6 +221,19 @@ class RelativeActionCodec(nn.Module):
         offset_mean: np.ndarray,
         offset_std: np.ndarray,
     ) -> None:
+        self.set_normalisation(action_stats, state_stats, action_mode, state_mode)
+        self.offset_mean.copy_(torch.as_tensor(offset_mean, dtype=torch.float32))
+        self.offset_std.copy_(torch.as_tensor(np.maximum(offset_std, MIN_OFFSET_STD), dtype=torch.float32))
+
+    def set_normalisation(
+        self,
+        action_stats: dict,
+        state_stats: dict,
+        action_mode: NormalizationMode,
+        state_mode: NormalizationMode,
+    ) -> None:
+        """The constants that undo the processor's normalisation of actions and states (the dataset's
+        statistics the normalizer step uses), leaving the offsets' standardisation as it is."""
         dims = self.dims.tolist()
         for prefix, stats, mode, what in (
             ("action", action_stats, action_mode, "action"),
@@ -229,8 +242,6 @@ class RelativeActionCodec(nn.Module):
             scale, offset = _affine(stats, mode, dims, what)
             getattr(self, f"{prefix}_scale").copy_(scale)
             getattr(self, f"{prefix}_offset").copy_(offset)
-        self.offset_mean.copy_(torch.as_tensor(offset_mean, dtype=torch.float32))
-        self.offset_std.copy_(torch.as_tensor(np.maximum(offset_std, MIN_OFFSET_STD), dtype=torch.float32))
 
     def anchor(
         self, state_n: Tensor, previous_action_n: Tensor | None = None, previous_valid: Tensor | None = None
