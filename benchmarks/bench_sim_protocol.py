@@ -79,7 +79,8 @@ def main() -> None:
     ap.add_argument("--seeds", nargs="*", type=int)
     ap.add_argument("--variants", nargs="*", choices=(*VARIANTS, *EXTRA_VARIANTS))
     for key in ("demos", "heldout_demos", "pretrain_steps", "train_steps", "eval_episodes", "curve_points",
-                "curve_episodes", "execution_episodes", "chunk_size", "n_action_steps", "jobs"):  # fmt: skip
+                "curve_episodes", "execution_episodes", "chunk_size", "n_action_steps", "jobs", "dagger_rounds",
+                "dagger_episodes"):  # fmt: skip
         ap.add_argument(f"--{key}", type=int, help="override the preset's value")
     ap.add_argument("--temporal_ensemble_coeff", type=float, help="ACT's ensembling coefficient; -1 = off")
     ap.add_argument("--relative_action_joints", nargs="*", help="relative action dims (none: absolute)")
@@ -127,7 +128,8 @@ def main() -> None:
     for key in ("demos", "heldout_demos", "pretrain_steps", "train_steps", "eval_episodes", "curve_points",
                 "curve_episodes", "execution_episodes", "chunk_size", "n_action_steps", "variants",
                 "relative_action_joints", "relative_action_anchor", "previous_action_token", "reactive_action_joints", "action_loss_weights", "trainer", "execution_modes",
-                "execution_variants", "demo_action_noise", "demo_action_noise_correlation"):  # fmt: skip
+                "execution_variants", "demo_action_noise", "demo_action_noise_correlation", "dagger_rounds",
+                "dagger_episodes"):  # fmt: skip
         if getattr(args, key) is not None:
             p[key] = getattr(args, key)
             overridden = True

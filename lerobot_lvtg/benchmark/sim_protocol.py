@@ -74,6 +74,9 @@ POLICY_ARGS = [
     "--policy.n_decoder_layers=1", "--policy.n_vae_encoder_layers=1", "--policy.latent_dim=16",
     "--policy.optimizer_lr=1e-4", "--policy.optimizer_lr_backbone=1e-4",
 ]  # fmt: skip
+# First seed of the episodes the policies drive in DAgger rounds: disjoint from the demos' (seed * 100,000
+# onwards) and `lvtg-sim-eval`'s (1,000,000 onwards).
+DAGGER_SEED = 3_000_000
 # Training commands: LeRobot's own, or the same with the dataset decoded once into memory.
 TRAINERS = {"lerobot-train": "lerobot.scripts.lerobot_train", "lvtg-train": "lerobot_lvtg.scripts.lvtg_train"}
 
@@ -130,6 +133,12 @@ class ProtocolBudget:
             chunk, open loop).
         execution_episodes: Closed-loop episodes of each execution mode; None = `curve_episodes`.
         execution_variants: The variants whose final policy gets the `execution_modes` sweep.
+        dagger_rounds: DAgger rounds (`lvtg-sim-dagger`), 0 = plain behaviour cloning (the paper's). The
+            training steps are split into `dagger_rounds + 1` equal parts; after each part but the last,
+            the policy drives `dagger_episodes` episodes in which the expert labels every state it
+            reaches, they are appended to the variant's training set, and training continues from the
+            checkpoint on the grown set (`--policy.path`, LeRobot's fine-tuning).
+        dagger_episodes: Episodes the policy drives per DAgger round.
         jobs: Variants trained and evaluated at the same time, each in its own processes with
             `cpu_count // jobs` torch threads. On 2 CPU cores two single-threaded trainings make more steps
             per second together than one two-threaded one (measured in `benchmarks/bench_training.py`).
@@ -168,6 +177,8 @@ class ProtocolBudget:
     execution_modes: list[str] = field(default_factory=list)
     execution_episodes: int | None = None
     execution_variants: list[str] = field(default_factory=lambda: ["raw"])
+    dagger_rounds: int = 0
+    dagger_episodes: int = 40
     jobs: int = 1
 
     def __post_init__(self):
@@ -221,8 +232,23 @@ class ProtocolBudget:
                 raise ValueError(f"`{name}` must be >= 1; got {getattr(self, name)}.")
         if not self.seeds:
             raise ValueError("`seeds` must not be empty.")
+        if self.dagger_rounds < 0 or self.dagger_episodes < 1:
+            raise ValueError(
+                f"`dagger_rounds` must be >= 0 and `dagger_episodes` >= 1; got {self.dagger_rounds} and "
+                f"{self.dagger_episodes}."
+            )
+        if self.train_steps % (self.dagger_rounds + 1):
+            raise ValueError(
+                f"`train_steps` ({self.train_steps}) must split into `dagger_rounds + 1` "
+                f"({self.dagger_rounds + 1}) equal parts."
+            )
         if self.heldout_demos < 1:
             raise ValueError(f"`heldout_demos` must be >= 1; got {self.heldout_demos}.")
+
+    @property
+    def round_steps(self) -> int:
+        """Training steps before each DAgger round and after the last (all of them without DAgger)."""
+        return self.train_steps // (self.dagger_rounds + 1)
 
     @property
     def controllers(self) -> tuple[str, ...]:
@@ -381,22 +407,55 @@ def run_task_seed(
 
     def _train_and_score(variant: str) -> tuple[list, dict, dict]:
         """Train one variant, then score its checkpoints: (curve, execution sweep, timings)."""
-        out = root / f"policy_{variant}"
         extra = [f"--policy.tactile_encoder_path={encoder}"] if variant.startswith("pretrained") else []
         stage_times, curve, sweep = {}, [], {}
-        say(f"[{task} seed {seed}] {budget.trainer} act_lvtg {variant}: {budget.train_steps} steps")
-        stage_times[f"train_{variant}"] = run_command(_py(TRAINERS[budget.trainer]) + [
-            "--policy.type=act_lvtg", *VARIANT_ARGS[variant], f"--policy.device={budget.device}",
-            *budget.policy_args(), *extra,
-            f"--dataset.repo_id={repo}", f"--dataset.root={ds}", "--num_workers=0",
-            f"--batch_size={budget.batch_size}", f"--steps={budget.train_steps}",
-            f"--save_freq={every}", f"--log_freq={max(1, budget.train_steps // 10)}",
-            "--wandb.enable=false", f"--seed={seed}", f"--output_dir={out}",
-        ], log, reuse=reused(get_step_checkpoint_dir(out, budget.train_steps, budget.train_steps)),
-            threads=threads())  # fmt: skip
+        # One training per DAgger round (a single one without): each continues from the previous one's
+        # last checkpoint, on the previous training set plus the episodes that checkpoint drove.
+        round_steps = budget.round_steps
+        save_every = math.gcd(every, round_steps)
+        outs = [
+            root / (f"policy_{variant}" + (f"_dagger{k}" if k else ""))
+            for k in range(budget.dagger_rounds + 1)
+        ]
+        train_repo, train_set = repo, ds
+        for k, out in enumerate(outs):
+            init = ["--policy.type=act_lvtg", *VARIANT_ARGS[variant], *budget.policy_args(), *extra]
+            if k:
+                previous = (
+                    get_step_checkpoint_dir(outs[k - 1], round_steps, round_steps) / PRETRAINED_MODEL_DIR
+                )
+                train_repo, grown = f"{repo}_{variant}_dagger{k}", root / f"dagger{k}_{variant}"
+                say(
+                    f"[{task} seed {seed}] lvtg-sim-dagger {variant} round {k}: {budget.dagger_episodes} episodes"
+                )
+                stage_times[f"dagger_{variant}_{k}"] = run_command(_py("lerobot_lvtg.scripts.lvtg_sim_dagger") + [
+                    f"--policy.path={previous}", f"--policy.device={budget.device}", f"--env.task={task}",
+                    f"--dataset.repo_id={train_repo}", f"--dataset.root={grown}",
+                    f"--dataset.num_episodes={budget.dagger_episodes}", f"--base_dataset.root={train_set}",
+                    f"--seed={DAGGER_SEED + seed * 100_000 + (k - 1) * budget.dagger_episodes}",
+                ], log, reuse=reused(grown / "meta" / "info.json"), threads=threads())  # fmt: skip
+                train_set, init = grown, [f"--policy.path={previous}"]
+            steps = f"{round_steps} steps" + (f" (DAgger round {k})" if k else "")
+            say(f"[{task} seed {seed}] {budget.trainer} act_lvtg {variant}: {steps}")
+            stage_times[f"train_{variant}" + (f"_dagger{k}" if k else "")] = run_command(
+                _py(TRAINERS[budget.trainer]) + [
+                    *init, f"--policy.device={budget.device}",
+                    f"--dataset.repo_id={train_repo}", f"--dataset.root={train_set}", "--num_workers=0",
+                    f"--batch_size={budget.batch_size}", f"--steps={round_steps}",
+                    f"--save_freq={save_every}", f"--log_freq={max(1, round_steps // 10)}",
+                    "--wandb.enable=false", f"--seed={seed}", f"--output_dir={out}",
+                ], log, reuse=reused(get_step_checkpoint_dir(out, round_steps, round_steps)), threads=threads(),
+            )  # fmt: skip
+
+        def checkpoint_at(step: int) -> Path:
+            k = (step - 1) // round_steps
+            return (
+                get_step_checkpoint_dir(outs[k], round_steps, step - k * round_steps) / PRETRAINED_MODEL_DIR
+            )
+
         for step in range(every, budget.train_steps + 1, every):
             final = step == budget.train_steps
-            checkpoint = get_step_checkpoint_dir(out, budget.train_steps, step) / PRETRAINED_MODEL_DIR
+            checkpoint = checkpoint_at(step)
             episodes = budget.eval_episodes if final else budget.curve_episodes
             say(
                 f"[{task} seed {seed}] {variant} step {step}: offline on {budget.heldout_demos} held-out demos"

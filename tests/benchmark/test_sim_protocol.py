@@ -162,6 +162,63 @@ def test_demo_noise_goes_to_the_training_demos_only_and_the_offline_error_reads_
     assert trained["dataset.root"] == train["dataset.root"] and "dataset.episodes" not in trained
 
 
+def test_dagger_rounds_continue_training_on_the_episodes_each_checkpoint_drove(tmp_path, monkeypatch):
+    """With one DAgger round, 6 steps become 3 from scratch on the demos, `lvtg-sim-dagger` with their last
+    checkpoint appending its episodes to the demos, and 3 more from that checkpoint on the grown set; the
+    curve's checkpoints (every 2 steps) are read from whichever training made them."""
+    import lerobot_lvtg.benchmark.sim_protocol as protocol
+    import lerobot_lvtg.policies.act_lvtg.evaluation as evaluation
+    from lerobot_lvtg.benchmark.sim_protocol import DAGGER_SEED, run_task_seed
+
+    _fake_pipeline(monkeypatch, [], None)
+    commands, offline = [], []
+    recorded = protocol.run_command
+    monkeypatch.setattr(
+        protocol, "run_command", lambda cmd, *a, **k: commands.append(cmd) or recorded(cmd, *a, **k)
+    )
+    monkeypatch.setattr(evaluation, "evaluate_policy_offline", lambda ckpt, *a: offline.append(ckpt) or {})
+    budget = ProtocolBudget(
+        demos=2, heldout_demos=1, train_steps=6, curve_points=3, eval_episodes=1, curve_episodes=1,
+        tasks=["fragile_grasp"], variants=["raw"], dagger_rounds=1, dagger_episodes=4,
+    )  # fmt: skip
+    result = run_task_seed("fragile_grasp", 2, budget, tmp_path, tmp_path / "log")
+    parsed = [
+        (c[2].rsplit(".", 1)[1], dict(a[2:].split("=", 1) for a in c[3:] if "=" in a)) for c in commands
+    ]
+    stages = [name for name, _ in parsed]
+    assert stages[:5] == ["lvtg_sim_generate"] * 2 + ["lvtg_train", "lvtg_sim_dagger", "lvtg_train"]
+    (_, demos), _, (_, first), (_, dagger), (_, second) = parsed[:5]
+    root = tmp_path / "fragile_grasp_s2"
+    first_last = root / "policy_raw" / "checkpoints" / "000003" / "pretrained_model"
+    assert (first["policy.type"], first["steps"], first["dataset.root"]) == (
+        "act_lvtg",
+        "3",
+        demos["dataset.root"],
+    )
+    assert first["save_freq"] == "1"  # gcd of the curve's spacing (2) and the round's length (3)
+    assert dagger["policy.path"] == str(first_last) and dagger["base_dataset.root"] == demos["dataset.root"]
+    assert (dagger["dataset.num_episodes"], dagger["seed"]) == ("4", str(DAGGER_SEED + 200_000))
+    assert "policy.type" not in second and second["policy.path"] == str(first_last)
+    assert (second["dataset.root"], second["steps"]) == (dagger["dataset.root"], "3")
+    assert second["output_dir"] == str(root / "policy_raw_dagger1")
+    expected = [
+        root / "policy_raw" / "checkpoints" / "000002" / "pretrained_model",
+        root / "policy_raw_dagger1" / "checkpoints" / "000001" / "pretrained_model",
+        root / "policy_raw_dagger1" / "checkpoints" / "000003" / "pretrained_model",
+    ]
+    evaluated = [
+        Path(args["policy.path"])
+        for name, args in parsed
+        if name == "lvtg_sim_eval" and "policy.path" in args
+    ]
+    assert evaluated == expected and offline == expected
+    assert [point["step"] for point in result["curves"]["raw"]] == [2, 4, 6]
+    with pytest.raises(ValueError, match="equal parts"):
+        ProtocolBudget(train_steps=5, dagger_rounds=1)
+    with pytest.raises(ValueError, match="dagger_episodes"):
+        ProtocolBudget(dagger_rounds=1, dagger_episodes=0)
+
+
 def test_core_share_gives_the_idle_cores_to_the_variants_still_running():
     from lerobot_lvtg.benchmark.sim_protocol import CoreShare
 
