@@ -712,8 +712,9 @@ def plot_learning_curves(results: dict, budget: ProtocolBudget) -> bytes:
             steps = [p["step"] for p in points]
             pooled = [pooled_completion([p["closed_loop"]]) for p in points]
             rate = np.array([p["rate"] for p in pooled])
-            lo = rate - np.array([p["ci95"][0] for p in pooled])
-            hi = np.array([p["ci95"][1] for p in pooled]) - rate
+            # Clipped: a rate and its interval are computed apart, and may differ by rounding at 0 or 1.
+            lo = np.maximum(0.0, rate - np.array([p["ci95"][0] for p in pooled]))
+            hi = np.maximum(0.0, np.array([p["ci95"][1] for p in pooled]) - rate)
             ax_cl.errorbar(steps, rate, yerr=[lo, hi], marker="o", capsize=3, label=CONTROLLER_NAMES[variant])
             mae = [p["offline"]["action_mae_per_dim"][-1] * 1000 for p in points]
             ax_off.plot(steps, mae, marker="o", label=CONTROLLER_NAMES[variant])

@@ -77,6 +77,16 @@ def test_wilson_interval_against_published_values():
     assert wilson_interval(50, 50)[1] == pytest.approx(1.0)
 
 
+def test_wilson_interval_contains_the_rate_even_at_zero_and_one():
+    """Every interval contains its own success rate, exactly at 0 and n successes too (rounding used to put
+    the upper bound of 10 / 10 a hair below 1.0, which broke the learning-curve plot's error bars)."""
+    for n in range(1, 201):
+        for k in range(n + 1):
+            lo, hi = wilson_interval(k, n)
+            assert lo <= k / n <= hi, (k, n)
+    assert wilson_interval(10, 10)[1] == 1.0 and wilson_interval(0, 10)[0] == 0.0
+
+
 def test_sim_eval_runs_the_expert_with_its_position_diagnostics(tmp_path):
     """`lvtg-sim-eval --expert_position_error --expert_centre_by_touch` evaluates exactly the expert that
     `run_episodes` builds with those settings, and records them; the defaults are the expert's own."""
