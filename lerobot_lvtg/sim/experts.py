@@ -23,7 +23,7 @@ REACH_STEPS = 15
 DESCEND_STEPS = 15
 FAST_CLOSE = 0.0015  # m per step, far from the object
 SLOW_ZONE = 0.003  # slow down this far before the (visible) object face: impacts break fragile objects
-COMMAND_TOLERANCE = 1e-6  # m: float32 rounding of a command (about 2e-9 m at 2 cm)
+COMMAND_TOLERANCE = 1e-6  # m: well above the float32 rounding of a command (about 1e-9 m at 2 cm)
 
 
 class Controller(abc.ABC):
