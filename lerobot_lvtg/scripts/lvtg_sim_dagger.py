@@ -98,8 +98,9 @@ class SimDaggerConfig:
         return ["policy"]
 
 
-def check_base_features(base_root: Path, features: dict) -> None:
-    """Refuse a base dataset whose features differ from the episodes about to be appended, naming the key."""
+def check_base_features(base_root: Path, features: dict, tactile: str) -> None:
+    """Refuse a base dataset whose features or tactile representation differ from the episodes about to be
+    appended, naming the key."""
     from lerobot.utils.constants import DEFAULT_FEATURES
 
     info = json.loads((base_root / "meta" / "info.json").read_text())
@@ -117,6 +118,16 @@ def check_base_features(base_root: Path, features: dict) -> None:
                 f"`base_dataset.root`: feature {key!r} is {have['dtype']} {list(have['shape'])} there but "
                 f"{want['dtype']} {list(want['shape'])} from this env (check --env.tactile and the image sizes)"
             )
+    # The tactile frames must also be the same representation (rectified and enhanced frames share a shape).
+    index = base_root / "meta" / "lvtg_calibration" / "index.json"
+    if index.is_file():
+        for camera, entry in json.loads(index.read_text()).get("cameras", {}).items():
+            stored = entry.get("representation")
+            if stored is not None and stored != tactile:
+                raise UsageError(
+                    f"`base_dataset.root`: {base_root} stores {camera!r} as {stored!r} frames, this env makes "
+                    f"{tactile!r} ones (pass --env.tactile={stored})"
+                )
 
 
 def write_labelled_episodes(cfg: SimDaggerConfig, root: Path, features: dict) -> list[dict]:
@@ -170,7 +181,7 @@ def dagger(cfg: SimDaggerConfig) -> Path:
     features = dataset_features(cfg.env, cfg.dataset.video)
     base = Path(cfg.base_dataset.root) if cfg.base_dataset.root else None
     if base is not None:
-        check_base_features(base, features)
+        check_base_features(base, features, cfg.env.tactile)
     stage = StagedDir(root, replace=True, create=True)
     with stage:
         labelled = stage.path / ("labelled" if base is not None else "dataset")
@@ -185,7 +196,7 @@ def dagger(cfg: SimDaggerConfig) -> Path:
             base_episodes = base / "meta" / EPISODES_FILE
             if base_episodes.is_file():
                 lines = base_episodes.read_text().splitlines()
-        n_base = LeRobotDataset(cfg.dataset.repo_id, root=final).meta.total_episodes - len(outcomes)
+        n_base = json.loads((final / "meta" / "info.json").read_text())["total_episodes"] - len(outcomes)
         cams = {f: sim_finger_calibration(f.split("_")[1]) for f in ("tactile_left", "tactile_right")}
         save_dataset_calibrations(final, cams, representations=dict.fromkeys(cams, cfg.env.tactile))
         made = {"controller": "policy, expert labels", "policy_path": str(cfg.policy.pretrained_path),

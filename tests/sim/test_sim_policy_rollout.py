@@ -381,3 +381,17 @@ def test_sim_dagger_refuses_a_base_dataset_with_other_features(checkpoint, tmp_p
     with pytest.raises(UsageError, match=r"observation\.images\.front"):
         dagger(config)
     assert not (tmp_path / "out").exists()
+    # Same shapes, other tactile frames: a copy of the base whose calibration index says "enhanced".
+    import shutil
+
+    base = tmp_path / "enhanced_base"
+    shutil.copytree(checkpoint.parents[3] / "demos", base)
+    index_path = base / "meta" / "lvtg_calibration" / "index.json"
+    index = json.loads(index_path.read_text())
+    index["cameras"]["tactile_left"]["representation"] = "enhanced"
+    index_path.write_text(json.dumps(index))
+    config.env = LVTGSimEnvConfig(task=TASK, image_size=IMAGE_SIZE)
+    config.base_dataset = BaseDatasetConfig(root=str(base))
+    with pytest.raises(UsageError, match=r"'tactile_left' as 'enhanced' frames.*--env.tactile=enhanced"):
+        dagger(config)
+    assert not (tmp_path / "out").exists()
