@@ -419,8 +419,9 @@ def run_task_seed(
         ]
         train_repo, train_set = repo, ds
         for k, out in enumerate(outs):
-            init = ["--policy.type=act_lvtg", *VARIANT_ARGS[variant], *budget.policy_args(), *extra]
-            if k:
+            if not k:
+                init = ["--policy.type=act_lvtg", *VARIANT_ARGS[variant], *budget.policy_args(), *extra]
+            else:
                 previous = (
                     get_step_checkpoint_dir(outs[k - 1], round_steps, round_steps) / PRETRAINED_MODEL_DIR
                 )

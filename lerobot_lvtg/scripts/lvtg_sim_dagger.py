@@ -41,9 +41,9 @@ from lerobot_lvtg.utils.errors import UsageError, command
 from lerobot_lvtg.utils.io import StagedDir
 from lerobot_lvtg.utils.paths import (
     is_lerobot_dataset,
+    policy_config_from_cli,
     recover_interrupted_replace,
     remove_stale_temp_dirs,
-    require_local_or_hub_path,
 )
 from lerobot_lvtg.utils.scheduling import demote_realtime_threads
 
@@ -70,12 +70,7 @@ class SimDaggerConfig:
     overwrite: bool = False  # replace an existing dataset at `dataset.root` (once the new one is complete)
 
     def __post_init__(self):
-        policy_path = parser.get_path_arg("policy")
-        if policy_path:
-            require_local_or_hub_path(policy_path, "policy.path")
-            cli_overrides = parser.get_cli_overrides("policy") or []
-            self.policy = PreTrainedConfig.from_pretrained(policy_path, cli_overrides=cli_overrides)
-            self.policy.pretrained_path = Path(policy_path)
+        self.policy = policy_config_from_cli() or self.policy
         if self.policy is None:
             raise UsageError("`policy.path` is required: the checkpoint whose episodes the expert labels")
         if self.dataset.num_episodes < 1:

@@ -29,7 +29,7 @@ from lerobot_lvtg.sim.configuration_lvtg_sim import LVTGSimEnvConfig
 from lerobot_lvtg.sim.metrics import episode_metrics, format_metrics
 from lerobot_lvtg.utils.errors import command
 from lerobot_lvtg.utils.io import write_json_atomic
-from lerobot_lvtg.utils.paths import require_local_or_hub_path
+from lerobot_lvtg.utils.paths import policy_config_from_cli
 
 CONTROLLERS = ("policy", "expert", "blind")
 
@@ -56,13 +56,9 @@ class SimEvalConfig:
     expert_centre_by_touch: bool | None = None
 
     def __post_init__(self):
-        policy_path = parser.get_path_arg("policy")
-        if policy_path:
-            require_local_or_hub_path(policy_path, "policy.path")
-            cli_overrides = parser.get_cli_overrides("policy") or []
-            self.policy = PreTrainedConfig.from_pretrained(policy_path, cli_overrides=cli_overrides)
-            self.policy.pretrained_path = Path(policy_path)
-            self.controller = "policy"
+        from_cli = policy_config_from_cli()
+        if from_cli is not None:
+            self.policy, self.controller = from_cli, "policy"
         if self.controller not in CONTROLLERS:
             raise ValueError(f"`controller` must be one of {list(CONTROLLERS)}, got {self.controller!r}")
         if self.controller == "policy" and self.policy is None:

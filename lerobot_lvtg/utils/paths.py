@@ -118,6 +118,23 @@ def require_local_or_hub_path(path: str | Path, what: str) -> str:
     return text
 
 
+def policy_config_from_cli():
+    """The `--policy.path=<checkpoint>` of this command line as LeRobot's `PreTrainedConfig` (with the
+    command line's other `--policy.*` values applied and `pretrained_path` set), or None without one, the
+    way `lerobot-eval` reads it; the path is checked first."""
+    from lerobot.configs import parser
+    from lerobot.configs.policies import PreTrainedConfig
+
+    policy_path = parser.get_path_arg("policy")
+    if not policy_path:
+        return None
+    require_local_or_hub_path(policy_path, "policy.path")
+    cli_overrides = parser.get_cli_overrides("policy") or []
+    config = PreTrainedConfig.from_pretrained(policy_path, cli_overrides=cli_overrides)
+    config.pretrained_path = Path(policy_path)
+    return config
+
+
 def require_writable_dir(path: str | Path, what: str) -> Path:
     """Check that the folder `path` can be created or written to; returns it as a Path.
 
