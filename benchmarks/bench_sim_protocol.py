@@ -107,6 +107,11 @@ def main() -> None:
         help='noise std (m) on the commands the demo expert executes, JSON: {"hand_x": 0.003}; {}: none',
     )
     ap.add_argument("--demo_action_noise_correlation", type=float, help="AR(1) coefficient of that noise")
+    ap.add_argument(
+        "--expert_grip_control",
+        choices=("threshold", "servo"),
+        help="the grasping experts' grip law (demos, DAgger labels, the expert's row); default: theirs",
+    )
     ap.add_argument("--ema_decay", type=float, help="the policies' weight average (-1 = none)")
     ap.add_argument("--trainer", choices=("lvtg-train", "lerobot-train"))
     ap.add_argument(
@@ -129,7 +134,7 @@ def main() -> None:
                 "curve_episodes", "execution_episodes", "chunk_size", "n_action_steps", "variants",
                 "relative_action_joints", "relative_action_anchor", "previous_action_token", "reactive_action_joints", "action_loss_weights", "trainer", "execution_modes",
                 "execution_variants", "demo_action_noise", "demo_action_noise_correlation", "dagger_rounds",
-                "dagger_episodes"):  # fmt: skip
+                "dagger_episodes", "expert_grip_control"):  # fmt: skip
         if getattr(args, key) is not None:
             p[key] = getattr(args, key)
             overridden = True

@@ -99,6 +99,9 @@ class ProtocolBudget:
             action name) on the commands the expert executes, never on those it records ({} = none). The
             held-out demos are always clean, so the offline error is measured on the expert's own states.
         demo_action_noise_correlation: `lvtg-sim-generate --action_noise_correlation`.
+        expert_grip_control: The grasping experts' grip law ("threshold" or "servo", see
+            `FragileGraspExpert`; None = their default), for the demos, the held-out demos, the DAgger
+            labels and the expert's row alike. Tasks whose expert has no grip law ignore it.
         pretrain_batch_size: Encoder batch size (in-batch negatives + 1).
         pretrain_lr: Encoder learning rate (AdamW, linear warm-up over min(100, steps / 10) steps).
         blind_tune_episodes: Episodes per candidate when tuning the blind constant; None = max(10,
@@ -156,6 +159,7 @@ class ProtocolBudget:
     heldout_demos: int = 10
     demo_action_noise: dict[str, float] = field(default_factory=dict)
     demo_action_noise_correlation: float = 0.8
+    expert_grip_control: str | None = None
     pretrain_batch_size: int = 32
     pretrain_lr: float = 1e-3
     blind_tune_episodes: int | None = None
@@ -244,6 +248,17 @@ class ProtocolBudget:
             )
         if self.heldout_demos < 1:
             raise ValueError(f"`heldout_demos` must be >= 1; got {self.heldout_demos}.")
+        for task in self.tasks:
+            self.expert_args(task)  # refuses an unknown grip law
+
+    def expert_args(self, task: str) -> list[str]:
+        """The expert options of `task`'s demo, DAgger and expert-row commands."""
+        from lerobot_lvtg.sim.experts import GRIP_CONTROL_TASKS, grip_control_settings
+
+        if self.expert_grip_control is None or task not in GRIP_CONTROL_TASKS:
+            return []
+        grip_control_settings(task, self.expert_grip_control)
+        return [f"--expert_grip_control={self.expert_grip_control}"]
 
     @property
     def round_steps(self) -> int:
@@ -369,14 +384,14 @@ def run_task_seed(
         f"--dataset.num_episodes={budget.demos}", f"--seed={seed * 100_000}",
         f"--num_workers={budget.generate_workers}",
         f"--action_noise_std={json.dumps(budget.demo_action_noise)}",
-        f"--action_noise_correlation={budget.demo_action_noise_correlation}",
+        f"--action_noise_correlation={budget.demo_action_noise_correlation}", *budget.expert_args(task),
     ], log, reuse=reused(ds / "meta" / "info.json"))  # fmt: skip
     # The held-out demos continue the training demos' seeds, and are clean: the expert's own states.
     say(f"[{task} seed {seed}] lvtg-sim-generate: {budget.heldout_demos} held-out expert demos")
     timings["generate_heldout"] = run_command(_py("lerobot_lvtg.scripts.lvtg_sim_generate") + [
         f"--env.task={task}", f"--dataset.repo_id={heldout_repo}", f"--dataset.root={heldout_ds}",
         f"--dataset.num_episodes={budget.heldout_demos}", f"--seed={seed * 100_000 + budget.demos}",
-        f"--num_workers={budget.generate_workers}",
+        f"--num_workers={budget.generate_workers}", *budget.expert_args(task),
     ], log, reuse=reused(heldout_ds / "meta" / "info.json"))  # fmt: skip
     heldout = list(range(budget.heldout_demos))
     encoder = None
@@ -434,6 +449,7 @@ def run_task_seed(
                     f"--dataset.repo_id={train_repo}", f"--dataset.root={grown}",
                     f"--dataset.num_episodes={budget.dagger_episodes}", f"--base_dataset.root={train_set}",
                     f"--seed={DAGGER_SEED + seed * 100_000 + (k - 1) * budget.dagger_episodes}",
+                    *budget.expert_args(task),
                 ], log, reuse=reused(grown / "meta" / "info.json"), threads=threads())  # fmt: skip
                 train_set, init = grown, [f"--policy.path={previous}"]
             steps = f"{round_steps} steps" + (f" (DAgger round {k})" if k else "")
@@ -527,6 +543,7 @@ def run_task_seed(
         timings[f"eval_{controller}"] = run_command(_py("lerobot_lvtg.scripts.lvtg_sim_eval") + [
             f"--controller={controller}", f"--env.task={task}", f"--n_episodes={budget.eval_episodes}",
             f"--blind_tune_episodes={tune}", f"--output_path={metrics_file}",
+            *(budget.expert_args(task) if controller == "expert" else []),
         ], log, reuse=reused(metrics_file))  # fmt: skip
         rows[controller] = _read_metrics(metrics_file)
     return {"rows": rows, "offline": offline, "curves": curves, "execution": execution, "timings_s": timings}

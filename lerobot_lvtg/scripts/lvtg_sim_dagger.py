@@ -67,6 +67,8 @@ class SimDaggerConfig:
     seed: int = 3_000_000  # episode i uses seed + i
     # Probability that a step executes the expert's command instead of the policy's (DAgger's beta).
     expert_mix: float = 0.0
+    # The labelling expert's grip law (`lvtg-sim-generate --expert_grip_control`); None = its default.
+    expert_grip_control: str | None = None
     overwrite: bool = False  # replace an existing dataset at `dataset.root` (once the new one is complete)
 
     def __post_init__(self):
@@ -77,6 +79,10 @@ class SimDaggerConfig:
             raise UsageError(f"`dataset.num_episodes` must be positive, got {self.dataset.num_episodes}")
         if not 0.0 <= self.expert_mix <= 1.0:
             raise UsageError(f"`expert_mix` must be in [0, 1], got {self.expert_mix}")
+        try:
+            self.expert_settings()
+        except ValueError as e:
+            raise UsageError(str(e)) from None
         if self.env.obs_type != "pixels_agent_pos":
             raise UsageError("`env.obs_type` must be 'pixels_agent_pos' to write a dataset with images")
         if self.dataset.video:
@@ -87,6 +93,12 @@ class SimDaggerConfig:
                 raise UsageError(f"`base_dataset.root`: {base} is not a LeRobot dataset (no meta/info.json)")
             if self.dataset.root is not None and Path(self.dataset.root).resolve() == base.resolve():
                 raise UsageError("`dataset.root` must differ from `base_dataset.root` (the base is copied)")
+
+    def expert_settings(self) -> dict:
+        """`make_expert` settings of the labelling expert ({} = its own)."""
+        from lerobot_lvtg.sim.experts import grip_control_settings
+
+        return grip_control_settings(self.env.task, self.expert_grip_control)
 
     @classmethod
     def __get_path_fields__(cls) -> list[str]:
@@ -149,7 +161,7 @@ def write_labelled_episodes(cfg: SimDaggerConfig, root: Path, features: dict) ->
         seeds = range(cfg.seed, cfg.seed + cfg.dataset.num_episodes)
         for seed in tqdm(seeds, desc=f"lvtg_sim {cfg.env.task} (policy, expert labels)", unit="ep"):
             result, frames = run_policy_episode(
-                env, policy, seed, expert_labels=True, expert_mix=cfg.expert_mix
+                env, policy, seed, expert_labels=True, expert_mix=cfg.expert_mix, **cfg.expert_settings()
             )
             save_episode(dataset, frames, task)
             outcomes.append(asdict(result))
@@ -195,7 +207,8 @@ def dagger(cfg: SimDaggerConfig) -> Path:
         cams = {f: sim_finger_calibration(f.split("_")[1]) for f in ("tactile_left", "tactile_right")}
         save_dataset_calibrations(final, cams, representations=dict.fromkeys(cams, cfg.env.tactile))
         made = {"controller": "policy, expert labels", "policy_path": str(cfg.policy.pretrained_path),
-                "expert_mix": cfg.expert_mix}  # fmt: skip
+                "expert_mix": cfg.expert_mix,
+                **{f"expert_{k}": v for k, v in cfg.expert_settings().items()}}  # fmt: skip
         lines += [json.dumps({"episode_index": n_base + i, **o, **made}) for i, o in enumerate(outcomes)]
         (final / "meta" / EPISODES_FILE).write_text("".join(line + "\n" for line in lines))
         if root.exists():  # another run may have written it meanwhile

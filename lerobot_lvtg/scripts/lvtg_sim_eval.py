@@ -54,6 +54,8 @@ class SimEvalConfig:
     # own, 3 mm), and whether they re-centre by touch (None: they do). How precise must vision be?
     expert_position_error: float | None = None
     expert_centre_by_touch: bool | None = None
+    # The grasping experts' grip law: "threshold" or "servo" (see `FragileGraspExpert`); None: its default.
+    expert_grip_control: str | None = None
 
     def __post_init__(self):
         from_cli = policy_config_from_cli()
@@ -67,7 +69,8 @@ class SimEvalConfig:
             raise ValueError(f"`n_episodes` must be positive, got {self.n_episodes}")
         if self.touch_refresh_steps < 1:
             raise ValueError(f"`touch_refresh_steps` must be >= 1, got {self.touch_refresh_steps}")
-        for name in ("touch_refresh_steps", "expert_position_error", "expert_centre_by_touch"):
+        for name in ("touch_refresh_steps", "expert_position_error", "expert_centre_by_touch",
+                     "expert_grip_control"):  # fmt: skip
             unset = getattr(self, name) == 1 if name == "touch_refresh_steps" else getattr(self, name) is None
             if not unset and self.controller != "expert":
                 raise ValueError(
@@ -81,6 +84,9 @@ class SimEvalConfig:
                     "`expert_position_error` and `expert_centre_by_touch` apply to the grasping tasks "
                     f"{list(GRASP_EXPERT_TASKS)}; got env.task={self.env.task!r}"
                 )
+        from lerobot_lvtg.sim.experts import grip_control_settings
+
+        grip_control_settings(self.env.task, self.expert_grip_control)
         if self.expert_position_error is not None and self.expert_position_error < 0:
             raise ValueError(f"`expert_position_error` must be >= 0 m, got {self.expert_position_error}")
 
@@ -127,6 +133,9 @@ def run(cfg: SimEvalConfig) -> dict:
             settings["centre_by_touch"] = cfg.expert_centre_by_touch
             if not cfg.expert_centre_by_touch:
                 details.append("no touch centring")
+        if cfg.expert_grip_control is not None:
+            settings["grip_control"] = cfg.expert_grip_control
+            details.append(f"{cfg.expert_grip_control} grip")
         extra.update({f"expert_{k}": v for k, v in settings.items()})
         results = run_episodes(
             cfg.env.task,

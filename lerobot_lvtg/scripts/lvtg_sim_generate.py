@@ -66,6 +66,9 @@ class SimGenerateConfig:
     # recover from drift), std in m per action name, e.g. '{"hand_x": 0.003, "gripper": 0.0001}'; {} = none.
     action_noise_std: dict[str, float] = field(default_factory=dict)
     action_noise_correlation: float = 0.8  # AR(1) coefficient of that noise per control step
+    # The grasping experts' grip law: "threshold" (stop at a force target) or "servo" (a force
+    # controller, also while lifted); None = the expert's default.
+    expert_grip_control: str | None = None
     overwrite: bool = False  # replace an existing dataset at the root (once the new one is complete)
 
     def __post_init__(self):
@@ -80,6 +83,15 @@ class SimGenerateConfig:
         if self.dataset.video:
             rgb_encoder(self.dataset.vcodec)  # refuses a codec LeRobot does not know or this machine lacks
         self.action_noise()  # refuses unknown action names, negative stds, a correlation outside [0, 1)
+        if self.expert_grip_control is not None and self.controller != "expert":
+            raise ValueError("`expert_grip_control` applies to `controller=expert` only")
+        self.expert_settings()  # refuses a task whose expert has no grip law, or an unknown one
+
+    def expert_settings(self) -> dict:
+        """`make_expert` settings from the options ({} = the expert's own)."""
+        from lerobot_lvtg.sim.experts import grip_control_settings
+
+        return grip_control_settings(self.env.task, self.expert_grip_control)
 
     def action_noise(self) -> ActionNoise | None:
         """The executed-command noise, or None without any."""
@@ -154,6 +166,7 @@ def write_shard(shard: dict, progress=None) -> list[dict]:
                 shard["blind_value"],
                 record=True,
                 action_noise=shard["action_noise"],
+                **shard["expert_settings"],
             )
             if progress is not None:
                 progress.put(1)
@@ -278,6 +291,7 @@ def generate(cfg: SimGenerateConfig) -> Path:
          "vcodec": cfg.dataset.vcodec,
          "controller": cfg.controller, "blind_value": blind_value, "only_successful": cfg.only_successful,
          "action_noise": noise,
+         "expert_settings": cfg.expert_settings(),
          "task": task_class(cfg.env.task).description}
         for k in range(workers)
     ]  # fmt: skip
@@ -303,7 +317,8 @@ def generate(cfg: SimGenerateConfig) -> Path:
         save_dataset_calibrations(final, cams, representations=dict.fromkeys(cams, cfg.env.tactile))
         # Each episode says how it was made: which controller, and the noise its commands were executed with.
         made = {"controller": cfg.controller, "action_noise_std": noise.std if noise else {},
-                "action_noise_correlation": noise.correlation if noise else None}  # fmt: skip
+                "action_noise_correlation": noise.correlation if noise else None,
+                **{f"expert_{k}": v for k, v in cfg.expert_settings().items()}}  # fmt: skip
         lines = "".join(json.dumps({"episode_index": i, **o, **made}) + "\n" for i, o in enumerate(outcomes))
         (final / "meta" / "lvtg_sim_episodes.jsonl").write_text(lines)
         if root.exists():  # another run may have written it meanwhile

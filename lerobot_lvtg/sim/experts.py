@@ -85,7 +85,11 @@ class _GraspLiftScript(Controller):
         # continue from where they were commanded (touch then decides what comes next). Once the script
         # has decided to lift, it keeps the grip it felt the force at: a grip that crept open or squeezed
         # on is labelled back to it.
-        if self.task.state.step < REACH_STEPS + DESCEND_STEPS or self.lift_start is not None:
+        # A script that keeps servoing the grip on touch while lifted (`grips_by_touch_when_lifted`)
+        # continues from the executed grip then too.
+        if self.task.state.step < REACH_STEPS + DESCEND_STEPS:
+            return
+        if self.lift_start is not None and not self.grips_by_touch_when_lifted:
             return
         self.grip = float(executed[3])
         self.y_shift = float(executed[1]) - (self.task.params["y"] + self.y_error)
@@ -136,16 +140,38 @@ class _GraspLiftScript(Controller):
     def hold_step(self, normal: np.ndarray) -> None:  # noqa: B027 - optional hook
         """Grip adjustment while lifted and holding (none by default)."""
 
+    @property
+    def grips_by_touch_when_lifted(self) -> bool:
+        """Whether `hold_step` servoes the grip on touch (then `take_over` adopts the grip while lifted)."""
+        return False
+
 
 class FragileGraspExpert(_GraspLiftScript):
     """Close slowly until the weaker pad feels f* ~ U[1.4, 1.9] N (between mg/2mu and F_break), then lift.
 
     Its estimate of the object's y is off by up to 3 mm (about a policy's error from a 96 px camera), and it
     re-centres by touch, so its demonstrations show how an off-centre contact is corrected.
+
+    `grip_control` is how the grip follows touch once the jaws are near the box:
+
+    * ``"threshold"``: close 0.3 mm per step below f*/2, 0.15 mm above, stop at f*, and hold that grip
+      while lifting, whatever touch then says.
+    * ``"servo"``: a proportional force controller on the weaker pad, grip change = `SERVO_GAIN` x
+      (f* - force), at most `SERVO_MAX_CLOSE` closing and `SERVO_MAX_OPEN` opening per step; it lifts once
+      the force reaches `SERVO_LIFT_FRACTION` of f* and keeps servoing while lifted. Its commands are a
+      smooth function of what touch shows: the grip opens when squeezed too hard and closes when the hold
+      weakens, instead of stopping on a force target that no camera shows.
     """
 
     position_error = 0.003
     centre_by_touch = True
+    grip_control = "threshold"
+    GRIP_CONTROLS = ("threshold", "servo")
+    SERVO_GAIN = 0.0005  # m per N of force error, per step: loop gain 0.13-0.75 over the hidden stiffness
+    SERVO_MAX_CLOSE = 0.0003  # m per step
+    SERVO_MAX_OPEN = 0.00015  # m per step
+    SERVO_LIFT_FRACTION = 0.97
+    SERVO_CONTACT = 0.05  # N on the weaker pad: below it, the far pad is not on the box yet
 
     def reset(self):
         super().reset()
@@ -154,10 +180,30 @@ class FragileGraspExpert(_GraspLiftScript):
     def close_step(self, normal):
         if not self.approach():
             return False
+        if self.grip_control == "servo":
+            self.servo_grip(normal)
+            return normal.min() >= self.SERVO_LIFT_FRACTION * self.f_target
         if normal.min() >= self.f_target:
             return True
         self.grip -= 0.0003 if normal.min() < 0.5 * self.f_target else 0.00015
         return False
+
+    def servo_grip(self, normal: np.ndarray) -> None:
+        """One step of the proportional force controller on the weaker pad."""
+        weaker = float(normal.min())
+        if weaker < self.SERVO_CONTACT:
+            self.grip -= self.SERVO_MAX_CLOSE
+            return
+        change = self.SERVO_GAIN * (self.f_target - weaker)
+        self.grip -= float(np.clip(change, -self.SERVO_MAX_OPEN, self.SERVO_MAX_CLOSE))
+
+    def hold_step(self, normal):
+        if self.grip_control == "servo":
+            self.servo_grip(normal)
+
+    @property
+    def grips_by_touch_when_lifted(self):
+        return self.grip_control == "servo"
 
 
 class FixedSqueezeBlind(_GraspLiftScript):
@@ -278,6 +324,27 @@ EXPERTS: dict[str, type[Controller]] = {
 
 # Tasks whose expert takes `position_error` / `centre_by_touch` (the grasp-and-lift scripts).
 GRASP_EXPERT_TASKS = tuple(name for name, cls in EXPERTS.items() if issubclass(cls, _GraspLiftScript))
+# Tasks whose expert takes `grip_control`.
+GRIP_CONTROL_TASKS = tuple(name for name, cls in EXPERTS.items() if issubclass(cls, FragileGraspExpert))
+
+
+def grip_control_settings(task: str, grip_control: str | None) -> dict:
+    """The `make_expert` settings of a command's `expert_grip_control` option: {} when it is None.
+
+    Raises:
+        ValueError: naming the option, for a task whose expert has no grip law to choose or an unknown law.
+    """
+    if grip_control is None:
+        return {}
+    if task not in GRIP_CONTROL_TASKS:
+        raise ValueError(
+            f"`expert_grip_control` applies to the tasks {list(GRIP_CONTROL_TASKS)}; got task {task!r}"
+        )
+    if grip_control not in FragileGraspExpert.GRIP_CONTROLS:
+        raise ValueError(
+            f"`expert_grip_control` must be one of {list(FragileGraspExpert.GRIP_CONTROLS)}, got {grip_control!r}"
+        )
+    return {"grip_control": grip_control}
 
 
 @dataclass(frozen=True)
@@ -349,13 +416,17 @@ def make_expert(
     *,
     position_error: float | None = None,
     centre_by_touch: bool | None = None,
+    grip_control: str | None = None,
 ) -> Controller:
     """The task's expert; with `touch_refresh_steps` > 1, the `StaleTouch` diagnostic of it.
 
     `position_error` (m) and `centre_by_touch` replace the grasping experts' own settings (see
     `_GraspLiftScript`): how precise the object's position must be, and what touch re-centring saves.
+    `grip_control` replaces the grasping experts' grip law (see `FragileGraspExpert`).
     """
     expert = EXPERTS[task.name](task, rng)
+    if grip_control is not None:
+        expert.grip_control = grip_control_settings(task.name, grip_control)["grip_control"]
     for name, value in (("position_error", position_error), ("centre_by_touch", centre_by_touch)):
         if value is None:
             continue

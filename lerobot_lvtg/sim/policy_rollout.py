@@ -68,6 +68,7 @@ def run_policy_episode(
     trace: list[dict] | None = None,
     expert_labels: bool = False,
     expert_mix: float = 0.0,
+    **expert_settings,
 ) -> tuple[EpisodeResult, dict | None]:
     """One episode driven by `policy`; with `trace` (a list), every step's `step_record` is appended.
 
@@ -75,6 +76,7 @@ def run_policy_episode(
     expert's command in each visited state as the action: `{"agent_pos", "action", "pixels"}` as
     `run_episode(record=True)` returns them. `expert_mix` is the probability that a step executes the
     expert's command instead of the policy's (DAgger's beta; 1 reproduces the expert's own episode).
+    `expert_settings` go to `make_expert` (e.g. `grip_control`).
     """
     if not 0.0 <= expert_mix <= 1.0:
         raise ValueError(f"`expert_mix` must be in [0, 1], got {expert_mix}")
@@ -82,7 +84,8 @@ def run_policy_episode(
     policy.reset()
     expert = None
     if expert_labels:
-        expert = make_controller(env, "expert", int(seed))  # the demos' per-episode draws for this seed
+        # The demos' per-episode draws for this seed.
+        expert = make_controller(env, "expert", int(seed), **expert_settings)
         expert.reset()
     mix_rng = np.random.default_rng([int(seed), 11])
     states, labels, pixels = [], [], []

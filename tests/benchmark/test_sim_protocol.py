@@ -219,6 +219,39 @@ def test_dagger_rounds_continue_training_on_the_episodes_each_checkpoint_drove(t
         ProtocolBudget(dagger_rounds=1, dagger_episodes=0)
 
 
+def test_expert_grip_control_reaches_every_command_the_expert_runs_in(tmp_path, monkeypatch):
+    """The grip law goes to the demos, the held-out demos, the DAgger labels and the expert's row, not to
+    the blind baseline or the trainings; a task whose expert has none (wipe) gets no option."""
+    import lerobot_lvtg.benchmark.sim_protocol as protocol
+    from lerobot_lvtg.benchmark.sim_protocol import run_task_seed
+
+    _fake_pipeline(monkeypatch, [], None)
+    commands = []
+    recorded = protocol.run_command
+    monkeypatch.setattr(
+        protocol, "run_command", lambda cmd, *a, **k: commands.append(cmd) or recorded(cmd, *a, **k)
+    )
+    budget = ProtocolBudget(
+        demos=2, heldout_demos=1, train_steps=2, eval_episodes=1, tasks=["fragile_grasp", "wipe"],
+        variants=["raw"], dagger_rounds=1, dagger_episodes=1, expert_grip_control="servo",
+    )  # fmt: skip
+    run_task_seed("fragile_grasp", 0, budget, tmp_path, tmp_path / "log")
+    with_option = [
+        (c[2].rsplit(".", 1)[1], next((a for a in c if a.startswith("--controller=")), None))
+        for c in commands
+        if "--expert_grip_control=servo" in c
+    ]
+    assert with_option == [
+        ("lvtg_sim_generate", None),
+        ("lvtg_sim_generate", None),
+        ("lvtg_sim_dagger", None),
+        ("lvtg_sim_eval", "--controller=expert"),
+    ]
+    assert budget.expert_args("wipe") == []
+    with pytest.raises(ValueError, match="expert_grip_control.*'bang_bang'"):
+        ProtocolBudget(expert_grip_control="bang_bang")
+
+
 def test_core_share_gives_the_idle_cores_to_the_variants_still_running():
     from lerobot_lvtg.benchmark.sim_protocol import CoreShare
 

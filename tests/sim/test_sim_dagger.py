@@ -2,27 +2,13 @@
 
 import numpy as np
 import pytest
+from sim_helpers import ReplayPolicy
 
 from lerobot_lvtg.sim.env import LVTGSimEnv
 from lerobot_lvtg.sim.experts import DESCEND_STEPS, FAST_CLOSE, REACH_STEPS, SLOW_ZONE
 from lerobot_lvtg.sim.policy_rollout import run_policy_episode
 from lerobot_lvtg.sim.rollout import make_controller, run_episode
 from lerobot_lvtg.sim.tasks import OPEN
-
-
-class ReplayPolicy:
-    """A stand-in for `SimPolicy`: replays fixed commands (the last one once they run out)."""
-
-    def __init__(self, commands: np.ndarray):
-        self.commands = np.asarray(commands, np.float32)
-
-    def reset(self):
-        self.t = 0
-
-    def act(self, obs, task_description):
-        command = self.commands[min(self.t, len(self.commands) - 1)]
-        self.t += 1
-        return command.copy()
 
 
 @pytest.mark.parametrize("task", ["fragile_grasp", "wipe", "pour"])
