@@ -75,7 +75,7 @@ class _GraspLiftScript(Controller):
     def reset(self):
         self.grip = OPEN
         self.lift_start: int | None = None
-        self.contact_grip: float | None = None
+        self.lift_z = 0.0  # the height the lift has reached (commanded)
         self.y_error = float(self.rng.uniform(-self.position_error, self.position_error))
         self.face_error = float(self.rng.uniform(-self.position_error, self.position_error))
         self.y_shift = 0.0
@@ -83,14 +83,17 @@ class _GraspLiftScript(Controller):
     def take_over(self, executed):
         # Reach and descent are timed, the same from any state. While closing, the jaws and the hand's y
         # continue from where they were commanded (touch then decides what comes next). Once the script
-        # has decided to lift, it keeps the grip it felt the force at: a grip that crept open or squeezed
-        # on is labelled back to it.
-        # A script that keeps servoing the grip on touch while lifted (`grips_by_touch_when_lifted`)
+        # has decided to lift, the lift continues at its speed from the executed height, and the script
+        # keeps the grip it felt the force at: a grip that crept open or squeezed on is labelled back to
+        # it. A script that keeps servoing the grip on touch while lifted (`grips_by_touch_when_lifted`)
         # continues from the executed grip then too.
         if self.task.state.step < REACH_STEPS + DESCEND_STEPS:
             return
-        if self.lift_start is not None and not self.grips_by_touch_when_lifted:
-            return
+        if self.lift_start is not None:
+            gz = self.task.grasp_height()
+            self.lift_z = float(np.clip(executed[2], gz, gz + self.lift_height))
+            if not self.grips_by_touch_when_lifted:
+                return
         self.grip = float(executed[3])
         self.y_shift = float(executed[1]) - (self.task.params["y"] + self.y_error)
 
@@ -122,10 +125,13 @@ class _GraspLiftScript(Controller):
                 one_sided = abs(imbalance) > self.CENTRE_HOLD
             if not one_sided and self.close_step(normal):
                 self.lift_start = t
+                self.lift_z = gz
             z = gz
         else:
             self.hold_step(normal)
-            z = gz + self.lift_height * min(1.0, (t - self.lift_start + 1) / self.lift_steps)
+            # The decision step counts as the lift's first (its command still at the grasp height).
+            rise = (2 if t == self.lift_start + 1 else 1) * self.lift_height / self.lift_steps
+            z = self.lift_z = min(gz + self.lift_height, self.lift_z + rise)
         return np.array([prm["x"], y + self.y_shift, z, self.grip], np.float32)
 
     def approach(self) -> bool:

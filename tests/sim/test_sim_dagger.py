@@ -106,3 +106,33 @@ def test_expert_mix_is_validated():
             run_policy_episode(env, ReplayPolicy(np.zeros((1, 4))), 0, expert_labels=True, expert_mix=1.5)
     finally:
         env.close()
+
+
+def test_lift_labels_continue_from_the_executed_height():
+    """A policy that stays at the grasp height for 8 steps after the expert decided to lift: each of those
+    labels asks for one lift step (1/30 of the 10 cm lift) above where the hand was commanded, the first
+    two (the decision step counts as the lift's first), instead of a timed ramp that runs away from it."""
+    env = LVTGSimEnv("fragile_grasp", obs_type="agent_pos")
+    try:
+        _, frames = run_episode(env, "expert", 5, record=True)
+        expert_commands = frames["action"]
+        closing = REACH_STEPS + DESCEND_STEPS
+        z = expert_commands[closing:, 2]
+        lift = closing + int(np.flatnonzero(z > z[0] + 1e-6)[0])  # the first lifted command
+        grasp_z = float(expert_commands[lift - 1, 2])
+        late = expert_commands.copy()
+        late[lift : lift + 8, 2] = grasp_z
+        _, labelled = run_policy_episode(env, ReplayPolicy(late), 5, expert_labels=True)
+    finally:
+        env.close()
+    step = 0.1 / 30
+    expected = grasp_z + step * np.array([2, 1, 1, 1, 1, 1, 1, 1])
+    np.testing.assert_allclose(labelled["action"][lift : lift + 8, 2], expected, atol=1e-6)
+    # Whatever the policy then does, every later label is one step above its previous command (capped).
+    n = len(labelled["action"])
+    assert n >= lift + 9
+    np.testing.assert_allclose(
+        labelled["action"][lift + 1 : n, 2],
+        np.minimum(late[lift : n - 1, 2] + step, grasp_z + 0.1),
+        atol=1e-6,
+    )
