@@ -148,7 +148,7 @@ class _GraspLiftScript(Controller):
 
     @property
     def grips_by_touch_when_lifted(self) -> bool:
-        """Whether `hold_step` servoes the grip on touch (then `take_over` adopts the grip while lifted)."""
+        """Whether `hold_step` adjusts the grip on touch (then `take_over` adopts the grip while lifted)."""
         return False
 
 
@@ -247,6 +247,10 @@ class PourExpert(FragileGraspExpert):
         ratio = float(np.max(touch.shear / np.maximum(touch.normal, 1e-3)))
         if ratio > self.SLIP_RATIO and normal.max() < self.FORCE_CAP:
             self.grip -= 0.0002
+
+    @property
+    def grips_by_touch_when_lifted(self):
+        return True  # it tightens from whatever grip it holds
 
 
 class PourBlind(FixedSqueezeBlind):

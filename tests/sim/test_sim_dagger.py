@@ -136,3 +136,24 @@ def test_lift_labels_continue_from_the_executed_height():
         np.minimum(late[lift : n - 1, 2] + step, grasp_z + 0.1),
         atol=1e-6,
     )
+
+
+def test_pour_labels_while_lifted_tighten_from_the_executed_grip():
+    """The pour expert tightens on incipient slip from whatever grip it holds: for a policy that holds
+    0.3 mm looser once lifted, every lifted label is the executed grip or one 0.2 mm tightening step
+    from it, never the expert's own grip."""
+    env = LVTGSimEnv("pour", obs_type="agent_pos")
+    try:
+        _, frames = run_episode(env, "expert", 2, record=True)
+        closing = REACH_STEPS + DESCEND_STEPS
+        z = frames["action"][closing:, 2]
+        lift = closing + int(np.flatnonzero(z > z[0] + 1e-6)[0])
+        looser = frames["action"].copy()
+        looser[lift:, 3] += 0.0003
+        _, labelled = run_policy_episode(env, ReplayPolicy(looser), 2, expert_labels=True)
+    finally:
+        env.close()
+    n = len(labelled["action"])
+    steps = labelled["action"][lift + 1 : n, 3] - looser[lift : n - 1, 3]
+    assert n > lift + 10
+    assert np.all(np.isclose(steps, 0.0, atol=1e-7) | np.isclose(steps, -0.0002, atol=1e-7))
