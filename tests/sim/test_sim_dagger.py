@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from sim_helpers import ReplayPolicy
+from sim_helpers import ReplayPolicy, first_lift_step
 
 from lerobot_lvtg.sim.env import LVTGSimEnv
 from lerobot_lvtg.sim.experts import DESCEND_STEPS, FAST_CLOSE, REACH_STEPS, SLOW_ZONE
@@ -86,9 +86,7 @@ def test_labels_after_the_lift_decision_restore_the_contact_grip():
         _, frames = run_episode(env, "expert", 5, record=True)
         expert_commands = frames["action"]
         # The step at which the expert started lifting, and the grip it held from then on.
-        closing = REACH_STEPS + DESCEND_STEPS
-        z = expert_commands[closing:, 2]
-        lift = closing + int(np.flatnonzero(z > z[0] + 1e-6)[0])
+        lift = first_lift_step(expert_commands)
         contact_grip = expert_commands[lift, 3]
         creeping = expert_commands.copy()
         creeping[lift:, 3] = contact_grip + 0.00003 * np.arange(1, len(creeping) - lift + 1)
@@ -116,9 +114,7 @@ def test_lift_labels_continue_from_the_executed_height():
     try:
         _, frames = run_episode(env, "expert", 5, record=True)
         expert_commands = frames["action"]
-        closing = REACH_STEPS + DESCEND_STEPS
-        z = expert_commands[closing:, 2]
-        lift = closing + int(np.flatnonzero(z > z[0] + 1e-6)[0])  # the first lifted command
+        lift = first_lift_step(expert_commands)
         grasp_z = float(expert_commands[lift - 1, 2])
         late = expert_commands.copy()
         late[lift : lift + 8, 2] = grasp_z
@@ -145,9 +141,7 @@ def test_pour_labels_while_lifted_tighten_from_the_executed_grip():
     env = LVTGSimEnv("pour", obs_type="agent_pos")
     try:
         _, frames = run_episode(env, "expert", 2, record=True)
-        closing = REACH_STEPS + DESCEND_STEPS
-        z = frames["action"][closing:, 2]
-        lift = closing + int(np.flatnonzero(z > z[0] + 1e-6)[0])
+        lift = first_lift_step(frames["action"])
         looser = frames["action"].copy()
         looser[lift:, 3] += 0.0003
         _, labelled = run_policy_episode(env, ReplayPolicy(looser), 2, expert_labels=True)

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from sim_helpers import ReplayPolicy
+from sim_helpers import ReplayPolicy, first_lift_step
 
 from lerobot_lvtg.sim.env import LVTGSimEnv
 from lerobot_lvtg.sim.experts import DESCEND_STEPS, REACH_STEPS, FragileGraspExpert, make_expert
@@ -47,8 +47,7 @@ def test_servo_expert_opens_a_grip_that_squeezes_too_hard():
     env = LVTGSimEnv("fragile_grasp", obs_type="agent_pos")
     try:
         forces, commands, f_target, _ = _servo_episode(env, 3)
-        closing = REACH_STEPS + DESCEND_STEPS
-        lift = closing + int(np.flatnonzero(commands[closing:, 2] > commands[closing, 2] + 1e-6)[0])
+        lift = first_lift_step(commands)
         squeezing = commands.copy()
         squeezing[lift:, 3] -= 0.0005
         trace = []
@@ -86,17 +85,14 @@ def test_threshold_is_the_default_grip_law():
     assert default == threshold
 
 
-def test_grip_control_is_refused_where_it_does_not_apply():
-    env = LVTGSimEnv("wipe", obs_type="agent_pos")
+@pytest.mark.parametrize(
+    ("task", "law", "named"), [("wipe", "servo", "'wipe'"), ("fragile_grasp", "bang_bang", "'bang_bang'")]
+)
+def test_grip_control_is_refused_where_it_does_not_apply(task, law, named):
+    env = LVTGSimEnv(task, obs_type="agent_pos")
     try:
-        with pytest.raises(ValueError, match="expert_grip_control.*'wipe'"):
-            make_expert(env.sim_task, grip_control="servo")
-    finally:
-        env.close()
-    env = LVTGSimEnv("fragile_grasp", obs_type="agent_pos")
-    try:
-        with pytest.raises(ValueError, match="expert_grip_control.*'bang_bang'"):
-            make_expert(env.sim_task, grip_control="bang_bang")
+        with pytest.raises(ValueError, match=f"expert_grip_control.*{named}"):
+            make_expert(env.sim_task, grip_control=law)
     finally:
         env.close()
 
