@@ -163,8 +163,9 @@ class FragileGraspExpert(_GraspLiftScript):
     * ``"threshold"``: close 0.3 mm per step below f*/2, 0.15 mm above, stop at f*, and hold that grip
       while lifting, whatever touch then says.
     * ``"servo"``: a proportional force controller on the weaker pad, grip change = `SERVO_GAIN` x
-      (f* - force), at most `SERVO_MAX_CLOSE` closing and `SERVO_MAX_OPEN` opening per step; it lifts once
-      the force reaches `SERVO_LIFT_FRACTION` of f* and keeps servoing while lifted. Its commands are a
+      (f* - force), at most `SERVO_MAX_SQUEEZE` closing and `SERVO_MAX_OPEN` opening per step once both
+      pads touch (`SERVO_MAX_CLOSE` before the far pad does); it lifts once the force reaches
+      `SERVO_LIFT_FRACTION` of f* and keeps servoing while lifted. Its commands are a
       smooth function of what touch shows: the grip opens when squeezed too hard and closes when the hold
       weakens, instead of stopping on a force target that no camera shows.
     """
@@ -174,7 +175,10 @@ class FragileGraspExpert(_GraspLiftScript):
     grip_control = "threshold"
     GRIP_CONTROLS = ("threshold", "servo")
     SERVO_GAIN = 0.0005  # m per N of force error, per step: loop gain 0.13-0.75 over the hidden stiffness
-    SERVO_MAX_CLOSE = 0.0003  # m per step
+    SERVO_MAX_CLOSE = 0.0003  # m per step until the far pad touches
+    # m per step once both pads touch: the threshold script's slow phase. At 0.3 mm a stiff finger gains
+    # 0.4 N per step, so an imitator one or two steps late overshoots the 0.6 N between f* and F_break.
+    SERVO_MAX_SQUEEZE = 0.00015
     SERVO_MAX_OPEN = 0.00015  # m per step
     SERVO_LIFT_FRACTION = 0.97
     SERVO_CONTACT = 0.05  # N on the weaker pad: below it, the far pad is not on the box yet
@@ -201,7 +205,7 @@ class FragileGraspExpert(_GraspLiftScript):
             self.grip -= self.SERVO_MAX_CLOSE
             return
         change = self.SERVO_GAIN * (self.f_target - weaker)
-        self.grip -= float(np.clip(change, -self.SERVO_MAX_OPEN, self.SERVO_MAX_CLOSE))
+        self.grip -= float(np.clip(change, -self.SERVO_MAX_OPEN, self.SERVO_MAX_SQUEEZE))
 
     def hold_step(self, normal):
         if self.grip_control == "servo":
