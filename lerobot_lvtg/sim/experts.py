@@ -176,9 +176,9 @@ class FragileGraspExpert(_GraspLiftScript):
     GRIP_CONTROLS = ("threshold", "servo")
     SERVO_GAIN = 0.0005  # m per N of force error, per step: loop gain 0.13-0.75 over the hidden stiffness
     SERVO_MAX_CLOSE = 0.0003  # m per step until the far pad touches
-    # m per step once both pads touch: the threshold script's slow phase. At 0.3 mm a stiff finger gains
-    # 0.4 N per step, so an imitator one or two steps late overshoots the 0.6 N between f* and F_break.
-    SERVO_MAX_SQUEEZE = 0.00015
+    # m per step once both pads touch. The threshold script's slow phase (0.15 mm) was tried here: policies
+    # trained on its demos crushed as many boxes and let more slip than with the full step.
+    SERVO_MAX_SQUEEZE = 0.0003
     SERVO_MAX_OPEN = 0.00015  # m per step
     SERVO_LIFT_FRACTION = 0.97
     SERVO_CONTACT = 0.05  # N on the weaker pad: below it, the far pad is not on the box yet

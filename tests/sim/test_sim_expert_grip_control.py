@@ -40,23 +40,6 @@ def test_servo_expert_holds_its_force_target_while_lifted(seed):
     np.testing.assert_allclose(forces[lifted][-10:], f_target, atol=0.05)
 
 
-@pytest.mark.parametrize("seed", [0, 5])
-def test_servo_expert_squeezes_slowly_once_both_pads_touch(seed):
-    """Until the far pad touches, the servo closes at its full step; once the weaker pad feels the box it
-    closes at most the slow step, and that limit is reached (the force error asks for more)."""
-    env = LVTGSimEnv("fragile_grasp", obs_type="agent_pos")
-    try:
-        forces, commands, _, _ = _servo_episode(env, seed)
-    finally:
-        env.close()
-    closing = commands[:-1, 3] - commands[1:, 3]  # before each command from the second on
-    touching = forces[1:] >= FragileGraspExpert.SERVO_CONTACT
-    assert touching.sum() >= 10
-    assert closing[touching].max() <= FragileGraspExpert.SERVO_MAX_SQUEEZE + 1e-7
-    assert np.isclose(closing[touching], FragileGraspExpert.SERVO_MAX_SQUEEZE, atol=1e-7).any()
-    assert np.isclose(closing[~touching], FragileGraspExpert.SERVO_MAX_CLOSE, atol=1e-7).any()
-
-
 def test_servo_expert_opens_a_grip_that_squeezes_too_hard():
     """Labelling a policy that squeezes 0.5 mm past the servo expert's grip once lifted: wherever the weaker
     pad presses harder than f* (by more than 0.05 N), the label opens the jaws from the executed command by
