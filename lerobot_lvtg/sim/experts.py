@@ -165,9 +165,9 @@ class FragileGraspExpert(_GraspLiftScript):
     * ``"servo"``: a proportional force controller on the weaker pad, grip change = `SERVO_GAIN` x
       (f* - force), at most `SERVO_MAX_SQUEEZE` closing and `SERVO_MAX_OPEN` opening per step once both
       pads touch (`SERVO_MAX_CLOSE` before the far pad does); it lifts once the force reaches
-      `SERVO_LIFT_FRACTION` of f* and keeps servoing while lifted. Its commands are a
-      smooth function of what touch shows: the grip opens when squeezed too hard and closes when the hold
-      weakens, instead of stopping on a force target that no camera shows.
+      `SERVO_LIFT_FRACTION` of f* and keeps servoing while lifted. Its commands are a smooth function of
+      what touch shows: the grip opens when squeezed too hard and closes when the hold weakens, instead of
+      stopping on a force target that no camera shows.
     """
 
     position_error = 0.003
