@@ -92,6 +92,12 @@ def main() -> None:
         help="give the policies the previous command's lead over the state as a token",
     )
     ap.add_argument(
+        "--tactile_previous_frame",
+        action="store_true",
+        default=None,
+        help="the raw variant's tactile backbone also sees each frame's change since the previous step",
+    )
+    ap.add_argument(
         "--reactive_action_joints",
         nargs="*",
         help="action dims left out of the ensembling (none: all ensembled)",
@@ -132,7 +138,7 @@ def main() -> None:
     overridden = False
     for key in ("demos", "heldout_demos", "pretrain_steps", "train_steps", "eval_episodes", "curve_points",
                 "curve_episodes", "execution_episodes", "chunk_size", "n_action_steps", "variants",
-                "relative_action_joints", "relative_action_anchor", "previous_action_token", "reactive_action_joints", "action_loss_weights", "trainer", "execution_modes",
+                "relative_action_joints", "relative_action_anchor", "previous_action_token", "tactile_previous_frame", "reactive_action_joints", "action_loss_weights", "trainer", "execution_modes",
                 "execution_variants", "demo_action_noise", "demo_action_noise_correlation", "dagger_rounds",
                 "dagger_episodes", "expert_grip_control"):  # fmt: skip
         if getattr(args, key) is not None:

@@ -119,6 +119,8 @@ class ProtocolBudget:
             "previous_action" (the command one control step before).
         previous_action_token: `act_lvtg`'s `previous_action_token`: an encoder token for the previous
             command's lead over the state on the relative action dimensions.
+        tactile_previous_frame: The `raw` variant's `tactile_previous_frame`: its tactile backbone also sees
+            each frame's change since the previous control step (the other variants cannot: ignored there).
         reactive_action_joints: Action dimensions that skip the temporal ensembling and act on the newest
             chunk alone ([] = every dimension ensembled, ACT's way).
         action_loss_weights: Weights of ACT's L1 loss per action dimension, by name ({} = unweighted).
@@ -172,6 +174,7 @@ class ProtocolBudget:
     relative_action_joints: list[str] = field(default_factory=lambda: ["gripper"])
     relative_action_anchor: str = "state"
     previous_action_token: bool = False
+    tactile_previous_frame: bool = False
     reactive_action_joints: list[str] = field(default_factory=lambda: ["gripper"])
     action_loss_weights: dict[str, float] = field(default_factory=lambda: {"gripper": 4.0})
     ema_decay: float | None = None
@@ -285,6 +288,11 @@ class ProtocolBudget:
             f"--policy.action_loss_weights={json.dumps(self.action_loss_weights)}",
             f"--policy.ema_decay={'null' if self.ema_decay is None else self.ema_decay}",
         ]
+
+    def variant_args(self, variant: str) -> list[str]:
+        """The `act_lvtg` arguments of one variant: its tactile mode, and the options only it supports."""
+        previous_frame = self.tactile_previous_frame and variant == "raw"
+        return [*VARIANT_ARGS[variant], *(["--policy.tactile_previous_frame=true"] if previous_frame else [])]
 
 
 def execution_args(mode: str) -> list[str]:
@@ -435,7 +443,12 @@ def run_task_seed(
         train_repo, train_set = repo, ds
         for k, out in enumerate(outs):
             if not k:
-                init = ["--policy.type=act_lvtg", *VARIANT_ARGS[variant], *budget.policy_args(), *extra]
+                init = [
+                    "--policy.type=act_lvtg",
+                    *budget.variant_args(variant),
+                    *budget.policy_args(),
+                    *extra,
+                ]
             else:
                 previous = (
                     get_step_checkpoint_dir(outs[k - 1], round_steps, round_steps) / PRETRAINED_MODEL_DIR

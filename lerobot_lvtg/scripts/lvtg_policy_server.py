@@ -135,6 +135,13 @@ class LVTGPolicyServer(policy_server.PolicyServer):
                 "async inference does not send with an observation; run it with lerobot-rollout or "
                 "lerobot-record, or train it with `relative_action_anchor=state` and no previous-action token"
             )
+        if getattr(saved, "tactile_previous_frame", False):
+            # Async inference sends observations as the client chooses, not every control step.
+            raise UsageError(
+                f"`pretrained_name_or_path`: the checkpoint {path} reads the previous control step's tactile "
+                "frames (`tactile_previous_frame=true`), which LeRobot's async inference does not send every "
+                "step; run it with lerobot-rollout or lerobot-record"
+            )
 
     def _frame_check(self) -> TactileFrameCheckStep | None:
         """The checkpoint's `lvtg_tactile_frame_check` step, else a size-only check of its tactile keys."""

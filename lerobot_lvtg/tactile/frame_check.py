@@ -54,8 +54,9 @@ def _shape(h: int, w: int) -> str:
 
 
 def frame_kind(frame: torch.Tensor) -> str | None:
-    """A float [0, 1] frame (3, H, W) or (B, 3, H, W) is "enhanced", "not_enhanced" or None (not judged)."""
-    x = (frame[0] if frame.ndim == 4 else frame).detach().cpu()
+    """A float [0, 1] frame (3, H, W), or the first of a batch (B, 3, H, W) or of a history (B, T, 3, H, W), is
+    "enhanced", "not_enhanced" or None (not judged)."""
+    x = frame.reshape(-1, *frame.shape[-3:])[0].detach().cpu()
     x = x.to(torch.float32) / 255 if x.dtype == torch.uint8 else x.to(torch.float32)
     low = torch.minimum(x[0], x[1])
     if (low == 0).float().mean() >= _ENHANCED_EXCLUSIVE_FRACTION and x[2].mean() >= _ENHANCED_MIN_REFERENCE:

@@ -267,15 +267,18 @@ class TactileEnhanceStep(ObservationProcessorStep):
         return rectified.reshape(batch, channels, roi_h, roi_w)
 
     def enhance_tensor(self, key: str, images: torch.Tensor) -> torch.Tensor:
-        """Enhance float [0, 1] images (B, 3, H, W) or (3, H, W) of feature `key`; same shape rank back."""
+        """Enhance float [0, 1] images (3, H, W), (B, 3, H, W) or (B, T, 3, H, W) (a history of frames) of
+        feature `key`; the same leading dimensions back."""
         if not isinstance(images, torch.Tensor):
             raise TypeError(
                 f"lvtg_tactile_enhance: {key} must be a torch tensor, got {type(images).__name__}"
             )
-        squeeze = images.ndim == 3
-        x = images[None] if squeeze else images
-        if x.ndim != 4 or x.shape[1] != 3:
-            raise ValueError(f"lvtg_tactile_enhance: {key} must be (B, 3, H, W), got {tuple(images.shape)}")
+        if images.ndim < 3 or images.ndim > 5 or images.shape[-3] != 3:
+            raise ValueError(
+                f"lvtg_tactile_enhance: {key} must be (B, 3, H, W) or (B, T, 3, H, W), got {tuple(images.shape)}"
+            )
+        leading = images.shape[:-3]
+        x = images.reshape(-1, *images.shape[-3:])
         out_dtype = x.dtype if x.is_floating_point() else torch.float32
         x = x.to(torch.float32) / 255 if x.dtype == torch.uint8 else x.to(torch.float32)
         entry = self.calibrations[key]
@@ -295,4 +298,4 @@ class TactileEnhanceStep(ObservationProcessorStep):
         dark = torch.round(diff.clamp(0, 255)) / 255
         bright = torch.round((-diff).clamp(0, 255)) / 255
         out = torch.cat([dark, bright, ref_channel.expand_as(dark)], dim=1).to(out_dtype)
-        return out[0] if squeeze else out
+        return out.reshape(*leading, *out.shape[1:])

@@ -253,13 +253,15 @@ def test_bad_policy_instructions_are_refused_by_name(server, checkpoints, change
     [
         ({"relative_action_anchor": "previous_action"}, "`relative_action_anchor='previous_action'`"),
         ({"previous_action_token": True}, "`previous_action_token=true`"),
+        ({"tactile_previous_frame": True}, "`tactile_previous_frame=true`"),
     ],
 )
-def test_a_policy_that_reads_the_previous_command_is_refused_by_name(
+def test_a_policy_that_reads_the_previous_step_is_refused_by_name(
     server, checkpoints, tmp_path, reads_previous, option
 ):
-    """Async inference sends observations only: a checkpoint that needs the previous command is refused
-    before it is loaded, the reason naming the option."""
+    """Async inference sends observations as the client chooses: a checkpoint that needs the previous
+    command or the previous step's tactile frames is refused before it is loaded, the reason naming the
+    option."""
     import shutil
 
     from deploy_helpers import sim_dataset_features

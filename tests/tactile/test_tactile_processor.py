@@ -184,6 +184,19 @@ def test_unbatched_and_uint8_inputs(two_fingers):
     assert torch.equal(batched, as_uint8)
 
 
+def test_a_history_of_frames_is_enhanced_frame_by_frame(two_fingers):
+    """(B, T, 3, H, W), what a policy reading the previous frame gets from LeRobot's dataset."""
+    step = TactileEnhanceStep.from_calibrations(two_fingers)
+    frames = _to_tensor(_pressed_frames(two_fingers[KEY_L].reference, 6, seed=3))  # (6, 3, H, W)
+    history = step.enhance_tensor(KEY_L, frames.reshape(3, 2, *frames.shape[1:]))
+    assert history.shape == (3, 2, *frames.shape[1:])
+    for b in range(3):
+        for t in range(2):
+            assert torch.equal(history[b, t], step.enhance_tensor(KEY_L, frames[2 * b + t]))
+    with pytest.raises(ValueError, match="tactile_left must be"):
+        step.enhance_tensor(KEY_L, frames[None, None])
+
+
 def test_step_from_the_dataset_uses_stored_calibrations(synthetic_dataset, synthetic_spec):
     from lerobot_lvtg.datasets.synthetic import TACTILE_LEFT_KEY, TACTILE_RIGHT_KEY, tactile_reference
     from lerobot_lvtg.datasets.tactile_enhancement import resolve_tactile_enhancement

@@ -58,6 +58,12 @@ class ACTLVTGConfig(ACTConfig):
             "feature_map" (adds the h*w layer-4 feature-map cells of every tactile stream as tokens, like
             ACT's camera tokens).
         tactile_backbone: torchvision ResNet of the "raw" tactile branch.
+        tactile_previous_frame: "raw" mode: each finger's backbone also sees how its frame changed since
+            the previous control step (frame_t - frame_{t-1}, three more input channels), so the rate at
+            which the gel's contact grows, i.e. how fast force builds while the jaws close, is in one
+            observation. Training reads two frames per sample (`observation_delta_indices` = [-1, 0]; an
+            episode's first frame is its own predecessor), and `select_action` remembers the frame it saw
+            last until `reset()`. False (default, the paper's): the current frame only.
         tactile_shared_backbone: One tactile backbone for all fingers ("raw" mode; the fingers are the same
             sensor), else one per tactile key.
         tactile_pretrained_backbone_weights: torchvision weights of the "raw" tactile backbone (e.g.
@@ -143,6 +149,7 @@ class ACTLVTGConfig(ACTConfig):
     tactile_tokens: str = "pooled"
     # "raw" mode backbone.
     tactile_backbone: str = "resnet18"
+    tactile_previous_frame: bool = False
     tactile_shared_backbone: bool = True
     tactile_pretrained_backbone_weights: str | None = None
     # "pretrained" mode encoder.
@@ -190,6 +197,11 @@ class ACTLVTGConfig(ACTConfig):
             raise ValueError(f"`tactile_keys` has duplicates: {self.tactile_keys}.")
         if self.tactile_encoder_finetune and self.tactile_mode != "pretrained":
             raise ValueError("`tactile_encoder_finetune=true` needs `tactile_mode='pretrained'`.")
+        if self.tactile_previous_frame and self.tactile_mode != "raw":
+            raise ValueError(
+                '`tactile_previous_frame=true` widens the "raw" tactile backbone\'s input: it needs '
+                f"`tactile_mode='raw'`, got {self.tactile_mode!r}."
+            )
         if self.tactile_encoder_finetune and self.tactile_cache_features:
             raise ValueError(
                 "`tactile_encoder_finetune=true` trains f_t, so its embeddings cannot be cached: set "
@@ -232,6 +244,14 @@ class ACTLVTGConfig(ACTConfig):
         """ACT's chunk, preceded by the previous frame's action when the policy reads it."""
         chunk = super().action_delta_indices
         return [-1, *chunk] if self.uses_previous_action else chunk
+
+    @property
+    def observation_delta_indices(self) -> list | None:
+        """ACT's (the current frame only), or the previous and current frames with `tactile_previous_frame`.
+
+        LeRobot applies these to every observation key; the policy keeps the previous frame of the tactile
+        keys and the current one of the others (`split_observation_history`)."""
+        return [-1, 0] if self.tactile_previous_frame else super().observation_delta_indices
 
     @property
     def tactile_features(self) -> dict[str, PolicyFeature]:

@@ -30,6 +30,7 @@ def evaluate_policy_offline(
     """
     import torch
     from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.datasets.factory import resolve_delta_timestamps
     from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
     from lerobot.policies.factory import make_policy, make_pre_post_processors
     from lerobot.utils.constants import ACTION
@@ -47,13 +48,9 @@ def evaluate_policy_offline(
         )
     cfg = PreTrainedConfig.from_pretrained(checkpoint)
     cfg.pretrained_path = checkpoint
-    fps = LeRobotDatasetMetadata(repo_id, root=root).fps
-    dataset = LeRobotDataset(
-        repo_id,
-        root=root,
-        episodes=episodes,
-        delta_timestamps={ACTION: [i / fps for i in cfg.action_delta_indices]},
-    )
+    # The frames the policy trained on: its action chunk, and the previous observation where it reads one.
+    delta_timestamps = resolve_delta_timestamps(cfg, LeRobotDatasetMetadata(repo_id, root=root))
+    dataset = LeRobotDataset(repo_id, root=root, episodes=episodes, delta_timestamps=delta_timestamps)
     policy = make_policy(cfg, ds_meta=dataset.meta)
     pre, post = make_pre_post_processors(cfg, pretrained_path=str(checkpoint))
     # Shuffled (seeded) so that a batch mixes episodes and "shuffle" swaps touch between unrelated frames.

@@ -15,6 +15,8 @@ What changes from upstream `lerobot/policies/act/modeling_act.py` (v0.6.1), whic
       for the frozen visual embedding v = norm(g_v(f_v(I))) (paper Algorithm 1, z = concat(v, t, q); q is
       ACT's own state token).
     - "feature_map" adds, per tactile stream, its h*w layer-4 cells (e.g. 15*20 = 300 at 480x640).
+    - `tactile_previous_frame` ("raw"): the same tokens, from a backbone whose input also holds the frame's
+      change since the previous control step.
     - `previous_action_token` adds, last, one token for the previous command's lead over the state on
       the relative action joints.
   Pooled is the default: it is the paper's design and keeps attention cost independent of the tactile
@@ -80,6 +82,11 @@ PREVIOUS_ACTION_VALID = "action.previous_valid"
 PREVIOUS_ACTION_LEAD = "action.previous_lead"
 
 
+def previous_frame_key(key: str) -> str:
+    """Batch key of the frame one control step before that of tactile key `key` (`tactile_previous_frame`)."""
+    return f"{key}.previous_frame"
+
+
 @contextlib.contextmanager
 def _building_from_checkpoint() -> Iterator[None]:
     token = _FROM_CHECKPOINT.set(True)
@@ -104,6 +111,7 @@ class RunningInputNorm(nn.Module):
         self.register_buffer("m2", torch.zeros(channels, dtype=torch.float64))
 
     def forward(self, x: Tensor) -> Tensor:  # x: (B, C, H, W)
+        """Standardised `x`; in training mode its pixels are first added to the statistics."""
         if self.training:
             with torch.no_grad():
                 flat = x.detach().transpose(0, 1).reshape(x.shape[1], -1).double()  # (C, B*H*W)
@@ -115,11 +123,15 @@ class RunningInputNorm(nn.Module):
                 self.mean += delta * n / total
                 self.m2 += batch_m2 + delta**2 * self.count * n / total
                 self.count.copy_(total)
+        return self.standardise(x)
+
+    def standardise(self, x: Tensor, centre: bool = True) -> Tensor:
+        """`x` standardised with the statistics as they are (never updated); `centre=False` only divides by
+        the standard deviation, for differences of two frames."""
         if self.count < 2:
             return x
-        std = (self.m2 / (self.count - 1)).sqrt().clamp_min(1e-6)
-        mean, std = self.mean.to(x.dtype)[None, :, None, None], std.to(x.dtype)[None, :, None, None]
-        return (x - mean) / std
+        std = (self.m2 / (self.count - 1)).sqrt().clamp_min(1e-6).to(x.dtype)[None, :, None, None]
+        return (x - self.mean.to(x.dtype)[None, :, None, None]) / std if centre else x / std
 
 
 def _resnet_trunk(name: str, weights: str | None, frozen_bn: bool) -> tuple[nn.Module, int]:
@@ -134,6 +146,23 @@ def _resnet_trunk(name: str, weights: str | None, frozen_bn: bool) -> tuple[nn.M
     return IntermediateLayerGetter(model, return_layers={"layer4": "feature_map"}), model.fc.in_features
 
 
+def _widen_first_convolution(trunk: nn.Module, in_channels: int, zero_new: bool) -> None:
+    """Give the ResNet trunk's first convolution `in_channels` inputs; the first three keep their weights.
+
+    `zero_new` (an ImageNet-initialised trunk) starts the new channels at zero, so the widened trunk first
+    computes what the pretrained one does; from random weights they keep their own random init.
+    """
+    old = trunk.conv1
+    new = nn.Conv2d(
+        in_channels, old.out_channels, old.kernel_size, old.stride, old.padding, bias=old.bias is not None
+    )
+    with torch.no_grad():
+        if zero_new:
+            new.weight.zero_()
+        new.weight[:, : old.in_channels] = old.weight
+    trunk.conv1 = new
+
+
 class RawTactileTokens(nn.Module):
     """The "raw" tactile branch: ResNet tactile backbone(s) trained with the policy, no pretraining."""
 
@@ -141,10 +170,14 @@ class RawTactileTokens(nn.Module):
         super().__init__()
         self.keys = list(config.tactile_features)
         self.feature_map_tokens = config.tactile_tokens == "feature_map"
+        self.previous_frame = config.tactile_previous_frame
         self.input_norm = nn.ModuleList(RunningInputNorm(3) for _ in self.keys)
         n_backbones = 1 if config.tactile_shared_backbone else len(self.keys)
         frozen_bn = config.tactile_pretrained_backbone_weights is not None
         trunks = [_resnet_trunk(config.tactile_backbone, weights, frozen_bn) for _ in range(n_backbones)]
+        if self.previous_frame:  # 3 channels of the frame, 3 of its change since the previous step
+            for trunk, _ in trunks:
+                _widen_first_convolution(trunk, 6, zero_new=weights is not None)
         self.backbones = nn.ModuleList(trunk for trunk, _ in trunks)
         channels = trunks[0][1]
         self.proj = nn.Conv2d(channels, config.dim_model, kernel_size=1)
@@ -162,10 +195,22 @@ class RawTactileTokens(nn.Module):
             return list(self.backbones[0](torch.cat(xs))["feature_map"].chunk(len(xs)))
         return [self.backbones[min(i, len(self.backbones) - 1)](x)["feature_map"] for i, x in enumerate(xs)]
 
+    def _with_change(self, i: int, batch: dict[str, Tensor], x: Tensor) -> Tensor:
+        """Stream i's standardised frame `x` and its change since the previous step, (x_t - x_{t-1}) / std
+        (in the frame's own units), as one 6-channel input. A batch without the previous frame has no
+        change to show: zeros, as at an episode's first step."""
+        key = self.keys[i]
+        previous = batch.get(previous_frame_key(key))
+        if previous is None:
+            return torch.cat([x, torch.zeros_like(x)], 1)
+        return torch.cat([x, self.input_norm[i].standardise(batch[key] - previous, centre=False)], 1)
+
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
         """Tokens (T, B, D), their positional embeddings (T, 1, D) and which are tactile (T,) bool."""
         tokens, pos = [], []
         xs = [self.input_norm[i](batch[key]) for i, key in enumerate(self.keys)]  # (B, 3, H_k, W_k) each
+        if self.previous_frame:
+            xs = [self._with_change(i, batch, x) for i, x in enumerate(xs)]  # (B, 6, H_k, W_k) each
         for i, fmap in enumerate(self._feature_maps(xs)):  # (B, C, h, w)
             key_pos = self.key_embed.weight[i][None, None]  # (1, 1, D)
             if self.feature_map_tokens:
@@ -498,6 +543,26 @@ def split_previous_action(batch: dict[str, Tensor], chunk_size: int) -> dict[str
     }
 
 
+def split_observation_history(batch: dict[str, Tensor], config: ACTLVTGConfig) -> dict[str, Tensor]:
+    """Observations with a time axis (from `observation_delta_indices` = [-1, 0]) -> the current step of
+    every input, plus the previous frame of each tactile key under `previous_frame_key`.
+
+    LeRobot yields the history for every observation key; only the tactile frames' is used. At an
+    episode's first frame the dataset repeats that frame (padded), which makes its change zero, as at a
+    policy's first step after `reset()`. Inputs without a time axis are left as they are.
+    """
+    out = dict(batch)
+    tactile = set(config.tactile_features)
+    for key, feature in (config.input_features or {}).items():
+        value = batch.get(key)
+        if not isinstance(value, Tensor) or value.ndim != len(feature.shape) + 2:
+            continue
+        if key in tactile:
+            out[previous_frame_key(key)] = value[:, 0]
+        out[key] = value[:, -1]
+    return out
+
+
 class ACTLVTGPolicy(ACTPolicy):
     """LeRobot's `ACTPolicy` running `ACTLVTG`; everything but the model is ACT's."""
 
@@ -633,6 +698,7 @@ class ACTLVTGPolicy(ACTPolicy):
         action anchored at the previous command (`relative_action_anchor`) is anchored at the state."""
         super().reset()
         self.set_previous_action(None)
+        self._previous_tactile: dict[str, Tensor] | None = None
 
     def set_previous_action(self, action: Tensor | None, valid: Tensor | None = None) -> None:
         """The normalised command (B, A) issued one control step before the next prediction, which anchors
@@ -652,7 +718,30 @@ class ACTLVTGPolicy(ACTPolicy):
             action = self.temporal_ensembler.update(actions).clone()
             action[:, self.reactive_dims] = actions[:, 0, self.reactive_dims]
         self.set_previous_action(action.clone())  # the caller's postprocessor may work in place
+        self._remember_tactile(batch)
         return action
+
+    def _remember_tactile(self, batch: dict[str, Tensor]) -> None:
+        """Keep this step's tactile frames: the next prediction's previous frames (`tactile_previous_frame`).
+        Recorded at every `select_action`, also where ACT's action queue serves the step without a new
+        chunk, so the previous frame is always one control step old."""
+        if self.config.tactile_previous_frame:
+            batch = split_observation_history(batch, self.config)
+            self._previous_tactile = {key: batch[key].clone() for key in self.config.tactile_features}
+
+    def _with_previous_tactile(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
+        """The batch with each tactile key's previous frame: the dataset's (time axis), else the one
+        `select_action` saw last, else (first step, or another batch size) the frame itself."""
+        batch = split_observation_history(batch, self.config)
+        remembered = self._previous_tactile or {}
+        out = dict(batch)
+        for key in self.config.tactile_features:
+            if previous_frame_key(key) in batch:
+                continue
+            previous = remembered.get(key)
+            usable = previous is not None and previous.shape == batch[key].shape
+            out[previous_frame_key(key)] = previous.to(batch[key].device) if usable else batch[key]
+        return out
 
     def _make_relative_action_codec(self, dataset_stats, dataset_meta) -> RelativeActionCodec | None:
         """The codec of `relative_action_joints`, with statistics from the dataset when built from scratch
@@ -699,6 +788,8 @@ class ACTLVTGPolicy(ACTPolicy):
         """
         if self.config.uses_previous_action and ACTION in batch:
             batch = dict(batch, **split_previous_action(batch, self.config.chunk_size))
+        if self.config.tactile_previous_frame:
+            batch = split_observation_history(batch, self.config)
         previous = (batch.get(PREVIOUS_ACTION), batch.get(PREVIOUS_ACTION_VALID))
         if self.model.command_token is not None:
             batch = dict(batch, **{PREVIOUS_ACTION_LEAD: self._command_lead(batch[OBS_STATE], *previous)})
@@ -732,6 +823,9 @@ class ACTLVTGPolicy(ACTPolicy):
         previous = (None, None)
         if self.config.uses_previous_action and self._previous_action is not None:
             previous = self._previous_action
+        if self.config.tactile_previous_frame:
+            batch = self._with_previous_tactile(batch)
+            self._remember_tactile(batch)
         if self.model.command_token is not None:
             batch = dict(batch, **{PREVIOUS_ACTION_LEAD: self._command_lead(batch[OBS_STATE], *previous)})
         with self._inference_convolutions():
