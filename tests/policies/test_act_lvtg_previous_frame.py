@@ -100,7 +100,7 @@ def test_the_loss_on_a_history_batch_is_that_of_the_current_frames_with_their_pr
 
     with_history = pre(collate([history[i] for i in rows]))
     current = pre(collate([chunked[i] for i in rows]))
-    previous = pre(collate([plain[max(i - 1, 0) if i not in (0, 40) else i] for i in rows]))
+    previous = pre(collate([plain[i if i in (0, 40) else i - 1] for i in rows]))
     explicit = dict(current, **{previous_frame_key(k): previous[k] for k in TACTILE_KEYS})
     policy.eval()  # dropout off, batch-norm statistics fixed: both calls compute the same function
     loss, _ = policy.forward(with_history)

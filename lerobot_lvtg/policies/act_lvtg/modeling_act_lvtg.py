@@ -724,7 +724,8 @@ class ACTLVTGPolicy(ACTPolicy):
     def _remember_tactile(self, batch: dict[str, Tensor]) -> None:
         """Keep this step's tactile frames: the next prediction's previous frames (`tactile_previous_frame`).
         Recorded at every `select_action`, also where ACT's action queue serves the step without a new
-        chunk, so the previous frame is always one control step old."""
+        chunk, so the previous frame is always one control step old. `predict_action_chunk` called on
+        its own reads them but records nothing (as with `set_previous_action`)."""
         if self.config.tactile_previous_frame:
             batch = split_observation_history(batch, self.config)
             self._previous_tactile = {key: batch[key].clone() for key in self.config.tactile_features}
@@ -732,16 +733,15 @@ class ACTLVTGPolicy(ACTPolicy):
     def _with_previous_tactile(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
         """The batch with each tactile key's previous frame: the dataset's (time axis), else the one
         `select_action` saw last, else (first step, or another batch size) the frame itself."""
-        batch = split_observation_history(batch, self.config)
+        batch = split_observation_history(batch, self.config)  # a new dict: filled in place below
         remembered = self._previous_tactile or {}
-        out = dict(batch)
         for key in self.config.tactile_features:
             if previous_frame_key(key) in batch:
                 continue
             previous = remembered.get(key)
             usable = previous is not None and previous.shape == batch[key].shape
-            out[previous_frame_key(key)] = previous.to(batch[key].device) if usable else batch[key]
-        return out
+            batch[previous_frame_key(key)] = previous.to(batch[key].device) if usable else batch[key]
+        return batch
 
     def _make_relative_action_codec(self, dataset_stats, dataset_meta) -> RelativeActionCodec | None:
         """The codec of `relative_action_joints`, with statistics from the dataset when built from scratch
@@ -825,7 +825,6 @@ class ACTLVTGPolicy(ACTPolicy):
             previous = self._previous_action
         if self.config.tactile_previous_frame:
             batch = self._with_previous_tactile(batch)
-            self._remember_tactile(batch)
         if self.model.command_token is not None:
             batch = dict(batch, **{PREVIOUS_ACTION_LEAD: self._command_lead(batch[OBS_STATE], *previous)})
         with self._inference_convolutions():
