@@ -86,6 +86,11 @@ def main() -> None:
     ap.add_argument("--relative_action_joints", nargs="*", help="relative action dims (none: absolute)")
     ap.add_argument("--relative_action_anchor", help="their anchor: state or previous_action")
     ap.add_argument(
+        "--relative_action_centred",
+        choices=("true", "false"),
+        help="standardise their offsets about the mean (true) or about zero (false: a zero output holds)",
+    )
+    ap.add_argument(
         "--previous_action_token",
         action="store_true",
         default=None,
@@ -144,6 +149,9 @@ def main() -> None:
         if getattr(args, key) is not None:
             p[key] = getattr(args, key)
             overridden = True
+    if args.relative_action_centred is not None:
+        p["relative_action_centred"] = args.relative_action_centred == "true"
+        overridden = True
     if args.temporal_ensemble_coeff is not None:
         p["temporal_ensemble_coeff"] = (
             None if args.temporal_ensemble_coeff < 0 else args.temporal_ensemble_coeff

@@ -117,6 +117,8 @@ class ProtocolBudget:
         relative_action_joints: `act_lvtg`'s relative action dimensions, by name ([] = absolute).
         relative_action_anchor: What they are offsets from: "state" (at the chunk's start) or
             "previous_action" (the command one control step before).
+        relative_action_centred: `act_lvtg`'s `relative_action_centred`: offsets standardised about their
+            mean (True) or about zero (False: the network's zero output is a hold).
         previous_action_token: `act_lvtg`'s `previous_action_token`: an encoder token for the previous
             command's lead over the state on the relative action dimensions.
         tactile_previous_frame: The `raw` variant's `tactile_previous_frame`: its tactile backbone also sees
@@ -173,6 +175,7 @@ class ProtocolBudget:
     n_action_steps: int = 1
     relative_action_joints: list[str] = field(default_factory=lambda: ["gripper"])
     relative_action_anchor: str = "state"
+    relative_action_centred: bool = True
     previous_action_token: bool = False
     tactile_previous_frame: bool = False
     reactive_action_joints: list[str] = field(default_factory=lambda: ["gripper"])
@@ -207,6 +210,7 @@ class ProtocolBudget:
         ACTLVTGConfig(
             relative_action_joints=self.relative_action_joints,
             relative_action_anchor=self.relative_action_anchor,
+            relative_action_centred=self.relative_action_centred,
             previous_action_token=self.previous_action_token,
             ema_decay=self.ema_decay,
         )
@@ -283,6 +287,7 @@ class ProtocolBudget:
             # JSON lists: draccus reads a bare [gripper] only without a config file (not after --policy.path).
             f"--policy.relative_action_joints={json.dumps(self.relative_action_joints)}",
             f"--policy.relative_action_anchor={self.relative_action_anchor}",
+            f"--policy.relative_action_centred={str(self.relative_action_centred).lower()}",
             f"--policy.previous_action_token={str(self.previous_action_token).lower()}",
             f"--policy.reactive_action_joints={json.dumps(self.reactive_action_joints)}",
             f"--policy.action_loss_weights={json.dumps(self.action_loss_weights)}",

@@ -275,6 +275,16 @@ def test_budget_passes_the_relative_action_anchor_and_checks_it():
         ProtocolBudget(relative_action_anchor="previous_action", relative_action_joints=[])
 
 
+def test_budget_passes_the_offsets_centring_and_checks_it():
+    assert (
+        "--policy.relative_action_centred=false"
+        in ProtocolBudget(relative_action_centred=False).policy_args()
+    )
+    assert "--policy.relative_action_centred=true" in ProtocolBudget().policy_args()
+    with pytest.raises(ValueError, match="`relative_action_centred=false` standardises"):
+        ProtocolBudget(relative_action_centred=False, relative_action_joints=[])
+
+
 def test_budget_passes_the_previous_action_token_and_checks_it():
     assert "--policy.previous_action_token=true" in ProtocolBudget(previous_action_token=True).policy_args()
     assert "--policy.previous_action_token=false" in ProtocolBudget().policy_args()

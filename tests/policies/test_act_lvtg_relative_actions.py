@@ -135,6 +135,41 @@ def test_a_zero_offset_prediction_holds_the_current_state(synthetic_dataset):
     torch.testing.assert_close(torch.stack(executed), expected, atol=1e-5, rtol=1e-5)
 
 
+def test_uncentred_offset_statistics_are_zero_and_the_root_mean_square():
+    rng = np.random.default_rng(1)
+    states = [rng.normal(size=(n, 2)) for n in (6, 3, 8)]
+    actions = [rng.normal(loc=0.5, size=(len(s), 2)) for s in states]
+    mean, rms = offset_statistics(states, actions, dims=[1], horizon=4, centred=False)
+    np.testing.assert_array_equal(mean, np.zeros((4, 1)))
+    for k in range(4):
+        diffs = [
+            a[t + k, 1] - s[t, 1] for s, a in zip(states, actions, strict=True) for t in range(len(a) - k)
+        ]
+        np.testing.assert_allclose(rms[k, 0], np.sqrt(np.mean(np.square(diffs))), atol=1e-12)
+
+
+def test_an_uncentred_policy_holds_the_state_on_a_zero_output(synthetic_dataset):
+    """`relative_action_centred=false`: offsets are standardised about zero by their dataset RMS, so a
+    network output of 0 is a hold at the chunk's start state, at every chunk step."""
+    policy, pre, post, meta = _relative_policy(synthetic_dataset, relative_action_centred=False)
+    grip = JOINT_NAMES.index("gripper")
+    states, actions = read_episode_columns(synthetic_dataset.root, OBS_STATE, ACTION)
+    _, rms = offset_statistics(states, actions, [grip], 4, centred=False)
+    assert not np.allclose(offset_statistics(states, actions, [grip], 4)[0], 0.0)  # the centred mean is not
+    torch.testing.assert_close(policy.relative_actions.offset_mean, torch.zeros(4, 1))
+    torch.testing.assert_close(policy.relative_actions.offset_std, torch.tensor(rms, dtype=torch.float32))
+    policy.eval()
+    obs = unbatched_observation(meta)
+    _predict_zero_offset(policy, grip)
+    chunk = post(policy.predict_action_chunk(pre(obs)))
+    torch.testing.assert_close(chunk[0, :, grip], obs[OBS_STATE][grip].expand(4), atol=1e-5, rtol=1e-5)
+
+
+def test_uncentred_offsets_need_relative_joints():
+    with pytest.raises(ValueError, match="`relative_action_centred=false` standardises"):
+        ACTLVTGConfig(**TINY_ACT, relative_action_centred=False)
+
+
 def test_training_loss_is_on_standardised_offsets(synthetic_dataset):
     policy, pre, _, meta = _relative_policy(synthetic_dataset, use_vae=False)
     policy.train()

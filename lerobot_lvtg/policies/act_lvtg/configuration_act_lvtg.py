@@ -109,6 +109,11 @@ class ACTLVTGConfig(ACTConfig):
             standardised per chunk step; the policy converts them back, so the robot still receives
             absolute targets. Empty (default, the paper's): every target absolute. Action dimension i is
             taken relative to state dimension i. See `relative_actions.py`.
+        relative_action_centred: How each chunk step's offsets are standardised: about their dataset mean,
+            (offset - mean[k]) / std[k] (True, default), or about zero, offset / rms[k] (False). Centred, a
+            network output of zero is the dataset's mean motion at that step (on the simulated fragile
+            grasp the gripper closes 0.14 mm per step on average), so an output shrunk toward zero keeps
+            moving where the demonstrations hold; about zero, a zero output is a hold.
         relative_action_anchor: What `relative_action_joints` are offsets from: "state" (default), the
             state at the chunk's start, or "previous_action", the action commanded one control step before
             (the state at an episode's first step). With "previous_action" the dataset also yields each
@@ -170,6 +175,7 @@ class ACTLVTGConfig(ACTConfig):
     # Action targets.
     relative_action_joints: list[str] = field(default_factory=list)
     relative_action_anchor: str = "state"
+    relative_action_centred: bool = True
     previous_action_token: bool = False
     reactive_action_joints: list[str] = field(default_factory=list)
     action_loss_weights: dict[str, float] = field(default_factory=dict)
@@ -211,6 +217,11 @@ class ACTLVTGConfig(ACTConfig):
             raise ValueError(
                 f"`relative_action_anchor={self.relative_action_anchor!r}` anchors the "
                 '`relative_action_joints`, which are empty: name them (e.g. ["gripper"]) or leave the anchor.'
+            )
+        if not self.relative_action_centred and not self.relative_action_joints:
+            raise ValueError(
+                "`relative_action_centred=false` standardises the `relative_action_joints`' offsets, which "
+                'are empty: name them (e.g. ["gripper"]) or leave it true.'
             )
         if self.previous_action_token and not self.relative_action_joints:
             raise ValueError(

@@ -765,7 +765,14 @@ class ACTLVTGPolicy(ACTPolicy):
         state_names = (meta.features.get(OBS_STATE) or {}).get("names")
         check_state_alignment(dims, config.action_feature_names, state_names)
         states, actions = read_episode_columns(meta.root, OBS_STATE, ACTION)
-        mean, std = offset_statistics(states, actions, dims, config.chunk_size, config.relative_action_anchor)
+        mean, std = offset_statistics(
+            states,
+            actions,
+            dims,
+            config.chunk_size,
+            config.relative_action_anchor,
+            config.relative_action_centred,
+        )
         if self.model.command_token is not None:
             self.model.command_token.set_statistics(*command_lead_statistics(states, actions, dims))
         codec.set_statistics(

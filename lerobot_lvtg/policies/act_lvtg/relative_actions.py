@@ -102,9 +102,10 @@ def offset_statistics(
     dims: list[int],
     horizon: int,
     anchor: str = "state",
+    centred: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Mean and std (horizon, len(dims)) of action[t + k, d] - anchor[t, d] over every episode and valid t
-    (`anchor_series`).
+    (`anchor_series`); not `centred`, zero and the root mean square instead (a standardisation about zero).
 
     Pairs that run past an episode's end are left out: LeRobot pads them and ACT masks their loss.
     """
@@ -121,6 +122,8 @@ def offset_statistics(
             counts[k] += len(diff)
     if np.any(counts == 0):
         raise ValueError(f"Every episode is shorter than the chunk ({horizon} steps): no offset statistics.")
+    if not centred:
+        return np.zeros_like(sums), np.sqrt(squares / counts)
     mean = sums / counts
     std = np.sqrt(np.maximum(squares / counts - mean**2, 0.0))
     return mean, std
