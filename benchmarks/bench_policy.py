@@ -65,8 +65,17 @@ CASES = {
         "tactile_mode": "pretrained",
         "onednn": True,
     },
+    # The trunks in bfloat16 (`inference_bfloat16_trunks`, off by default: not the same function).
+    "act_lvtg none, bfloat16 trunks": {"policy": "act_lvtg", "tactile_mode": "none", "bfloat16": True},
+    "act_lvtg raw, bfloat16 trunks": {"policy": "act_lvtg", "tactile_mode": "raw", "bfloat16": True},
+    "act_lvtg pretrained, bfloat16 trunks": {
+        "policy": "act_lvtg",
+        "tactile_mode": "pretrained",
+        "bfloat16": True,
+    },
 }
 BASELINE_CASES = ("unfolded", "default layout", "oneDNN")
+OPTION_CASES = ("bfloat16",)
 
 
 def _features(args, tactile_as_cameras: bool, with_tactile: bool):
@@ -140,6 +149,7 @@ def build_case(name: str, args):
             "tactile_cache_features": bool(case.get("cache")),
             "inference_channels_last": not case.get("default_layout"),
             "inference_native_convolutions": not case.get("onednn"),
+            "inference_bfloat16_trunks": bool(case.get("bfloat16")),
         }
         if case["tactile_mode"] == "pretrained":
             extra["tactile_encoder_path"] = str(_encoder(args))
@@ -197,6 +207,23 @@ def select_action_gflop(policy, batch) -> float:
     return counter.get_total_flops() / 1e9
 
 
+def bfloat16_action_change(policy, batch) -> float:
+    """Largest change of one `select_action` output (normalised action units, i.e. dataset standard
+    deviations) when the policy's trunks run in bfloat16 instead of float32, on the same weights and batch."""
+    import torch
+
+    outputs = []
+    for enabled in (False, True):
+        policy.config.inference_bfloat16_trunks = enabled
+        policy.eval()
+        policy.reset()
+        with torch.no_grad():
+            outputs.append(
+                policy.select_action({k: v[:1] for k, v in batch.items() if k.startswith("observation.")})
+            )
+    return float((outputs[1] - outputs[0]).abs().max())
+
+
 def gemm_gflop_per_s(device, size: int = 1024, rounds: int = 10) -> float:
     """What this machine's matrix product sustains (median of `rounds` square float32 products): the rate
     at which a network of convolutions and matrix products could at best run its FLOPs."""
@@ -232,6 +259,11 @@ def time_cases(args) -> dict:
         print(f"  round {r + 1}/{args.warmup + args.rounds}", flush=True)
     gflop = {name: select_action_gflop(policy, batch) for name, (policy, batch, _) in built.items()}
     gemm = gemm_gflop_per_s(device)
+    change = {
+        name: bfloat16_action_change(policy, batch)
+        for name, (policy, batch, _) in built.items()
+        if CASES[name].get("bfloat16")
+    }
     median_latency = {name: statistics.median(latency[name]) for name in CASES}
     return {
         name: {
@@ -243,6 +275,7 @@ def time_cases(args) -> dict:
             "select_action_floor_s": gflop[name] / gemm,
             "trainable_params_m": sum(p.numel() for p in built[name][0].parameters() if p.requires_grad)
             / 1e6,
+            **({"bfloat16_max_action_change": change[name]} if name in change else {}),
         }
         for name in CASES
     }
@@ -374,6 +407,11 @@ def main() -> None:
               f"(x{default / ours:.2f})")  # fmt: skip
         print(f"select_action {mode}: native convolutions {ours * 1e3:.1f} ms, oneDNN {onednn * 1e3:.1f} ms "
               f"(x{onednn / ours:.2f})")  # fmt: skip
+    for mode in ("none", "raw", "pretrained"):
+        ours, bf16 = latency[f"act_lvtg {mode}"], latency[f"act_lvtg {mode}, bfloat16 trunks"]
+        change = results[f"act_lvtg {mode}, bfloat16 trunks"]["bfloat16_max_action_change"]
+        print(f"select_action {mode}: float32 {ours * 1e3:.1f} ms, bfloat16 trunks {bf16 * 1e3:.1f} ms "
+              f"(x{ours / bf16:.2f} faster; actions move by at most {change:.4f} std)")  # fmt: skip
     targets = {
         "pretrained <= 1.3x act with the same image streams (medians)": pre["step_vs_act_same_streams_median"]
         <= 1.3,
@@ -381,7 +419,10 @@ def main() -> None:
         "select_action < 40 ms in every act_lvtg mode (medians)": all(
             v < 0.040
             for name, v in latency.items()
-            if name.startswith("act_lvtg") and not any(b in name for b in BASELINE_CASES)
+            if name.startswith("act_lvtg") and not any(b in name for b in (*BASELINE_CASES, *OPTION_CASES))
+        ),
+        "select_action < 40 ms in every act_lvtg mode with bfloat16 trunks (medians)": all(
+            latency[f"act_lvtg {mode}, bfloat16 trunks"] < 0.040 for mode in ("none", "raw", "pretrained")
         ),
         "pretrained select_action <= 1.3x act with the same image streams (medians)": pre[
             "select_action_s_median"
@@ -390,7 +431,11 @@ def main() -> None:
     }
     for target, ok in targets.items():
         print(f"target {target}: {'met' if ok else 'NOT met'}")
-    payload = {"settings": {k: v for k, v in vars(args).items() if k not in ("case", "tmp", "skip_memory", "output")}, "results": results,
+    from lerobot_lvtg.policies.act_lvtg.bfloat16_trunks import bfloat16_supported
+
+    settings = {k: v for k, v in vars(args).items() if k not in ("case", "tmp", "skip_memory", "output")}
+    settings["cpu_bfloat16"] = bfloat16_supported()
+    payload = {"settings": settings, "results": results,
                "targets": targets}  # fmt: skip
     from lerobot_lvtg.utils.io import write_json_atomic
 

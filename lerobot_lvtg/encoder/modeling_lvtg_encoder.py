@@ -81,7 +81,8 @@ def _fold(conv: nn.Conv2d, bn: nn.Module) -> nn.Conv2d:
 
 
 def fold_batch_norms_(trunk: ResNetTrunk) -> ResNetTrunk:
-    """Fold every batch norm of `trunk` into the convolution before it, in place; for inference only.
+    """Fold every batch norm of `trunk` into the convolution before it, in place; for inference only. A
+    folded trunk is left as it is.
 
     In eval mode a batch norm is a per-channel affine map, so conv -> BN equals one convolution with scaled
     weights and a bias (`torch.nn.utils.fusion.fuse_conv_bn_eval`): the same function up to float rounding,
@@ -95,7 +96,7 @@ def fold_batch_norms_(trunk: ResNetTrunk) -> ResNetTrunk:
                 if hasattr(block, f"conv{i}"):
                     setattr(block, f"conv{i}", _fold(getattr(block, f"conv{i}"), getattr(block, f"bn{i}")))
                     setattr(block, f"bn{i}", nn.Identity())
-            if block.downsample is not None:
+            if block.downsample is not None and len(block.downsample) == 2:  # (conv, bn); 1 once folded
                 block.downsample = nn.Sequential(_fold(block.downsample[0], block.downsample[1]))
     return trunk
 

@@ -4,6 +4,7 @@ import copy
 
 import pytest
 import torch
+import torchvision
 from act_lvtg_helpers import (
     TACTILE_KEYS,
     policy_features,
@@ -13,8 +14,12 @@ from act_lvtg_helpers import (
 )
 from lerobot.policies.act.modeling_act import ACTPolicy
 from lerobot.utils.constants import ACTION
+from torchvision.models._utils import IntermediateLayerGetter
+from torchvision.ops.misc import FrozenBatchNorm2d
 
 from lerobot_lvtg.datasets.synthetic import FRONT_KEY, TACTILE_LEFT_KEY, TACTILE_RIGHT_KEY
+from lerobot_lvtg.encoder.modeling_lvtg_encoder import ResNetTrunk
+from lerobot_lvtg.policies.act_lvtg.bfloat16_trunks import bfloat16_trunks, run_in_bfloat16
 from lerobot_lvtg.policies.act_lvtg.modeling_act_lvtg import ACTLVTGPolicy
 
 
@@ -279,3 +284,74 @@ def test_cpu_inference_runs_native_convolutions_with_the_same_actions():
         policy.predict_action_chunk(batch)
         assert not torch.backends.mkldnn.enabled
     assert torch.backends.mkldnn.enabled
+
+
+def test_a_bfloat16_trunk_changes_only_inside_the_context():
+    """`run_in_bfloat16` keeps a trunk's parameters and state-dict keys; outside `bfloat16_trunks()` it
+    computes exactly as before, inside it returns float32 features within bfloat16 rounding of them (8
+    significant bits), from a copy with bfloat16 weights that is rebuilt once the weights change; for
+    LeRobot's layer getter (`forward`) and the encoder's trunk (`feature_map`)."""
+    torch.manual_seed(0)
+    resnet = torchvision.models.resnet18(norm_layer=FrozenBatchNorm2d)
+    getter = IntermediateLayerGetter(resnet, return_layers={"layer4": "feature_map"}).eval()
+    trunk = ResNetTrunk(torchvision.models.resnet18()).eval()
+    x = torch.rand(2, 3, 48, 64)
+    with torch.no_grad():
+        for module, call in ((getter, lambda m: m(x)["feature_map"]), (trunk, lambda m: m.feature_map(x))):
+            plain = copy.deepcopy(module)
+            keys = module.state_dict().keys()
+            assert run_in_bfloat16(module) is module and module.state_dict().keys() == keys
+            exact = call(plain)
+            assert torch.equal(call(module), exact)
+            with bfloat16_trunks():
+                switched = call(module)
+            assert switched.dtype == torch.float32 and not torch.equal(switched, exact)
+            assert (switched - exact).abs().max() < 0.03 * exact.abs().max()
+            fast = module.__dict__["_bfloat16_inference_copy"][0]
+            assert type(fast) is type(plain) and next(fast.parameters()).dtype == torch.bfloat16
+            assert module.state_dict().keys() == keys  # the copy is not a submodule
+            # New weights: the copy follows them.
+            module.conv1.weight.mul_(0.5)
+            plain.conv1.weight.mul_(0.5)
+            with bfloat16_trunks():
+                rescaled = call(module)
+            exact = call(plain)
+            assert (rescaled - exact).abs().max() < 0.03 * exact.abs().max()
+
+
+def test_cpu_inference_runs_the_trunks_in_bfloat16_when_asked(monkeypatch, caplog):
+    """`inference_bfloat16_trunks`: in CPU eval mode the trunks run as bfloat16 copies (seen from a hook on
+    their first convolution, which the copy carries) and the transformer is given float32, the actions stay close to the
+    float32 ones; training is float32 throughout, and a CPU without bfloat16 dot products keeps float32
+    (with a warning)."""
+    torch.manual_seed(0)
+    policy = ACTLVTGPolicy(tiny_lvtg_config(tactile_mode="raw", inference_bfloat16_trunks=True))
+    reference = copy.deepcopy(policy)
+    reference.config.inference_bfloat16_trunks = False
+    seen = {"backbone": [], "tactile": [], "transformer": []}
+    # What the trunks' first convolutions compute in, and what the transformer encoder is given.
+    policy.model.backbone.conv1.register_forward_hook(lambda m, a, out: seen["backbone"].append(out.dtype))
+    policy.model.tactile_branch.backbones[0].conv1.register_forward_hook(
+        lambda m, a, out: seen["tactile"].append(out.dtype)
+    )
+    policy.model.encoder.register_forward_pre_hook(lambda m, a: seen["transformer"].append(a[0].dtype))
+    batch = random_batch()
+    monkeypatch.setattr("lerobot_lvtg.policies.act_lvtg.modeling_act_lvtg.bfloat16_supported", lambda: True)
+    policy.eval(), reference.eval()
+    actions = policy.predict_action_chunk(batch)
+    assert seen == {"backbone": [torch.bfloat16], "tactile": [torch.bfloat16], "transformer": [torch.float32]}
+    expected = reference.predict_action_chunk(batch)
+    assert not torch.equal(actions, expected)
+    torch.testing.assert_close(actions, expected, atol=0.05, rtol=0.0)
+    policy.train(), reference.train()
+    torch.manual_seed(1)
+    loss, _ = policy.forward(batch)
+    torch.manual_seed(1)
+    assert torch.equal(loss, reference.forward(batch)[0])
+    assert seen["backbone"][1:] == [torch.float32] and set(seen["tactile"][1:]) == {torch.float32}
+    monkeypatch.setattr("lerobot_lvtg.policies.act_lvtg.modeling_act_lvtg.bfloat16_supported", lambda: False)
+    del policy._bfloat16_usable
+    policy.eval(), reference.eval()
+    with caplog.at_level("WARNING"):
+        assert torch.equal(policy.predict_action_chunk(batch), reference.predict_action_chunk(batch))
+    assert "no bfloat16 dot-product instructions" in caplog.text

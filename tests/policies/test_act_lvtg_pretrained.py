@@ -222,6 +222,29 @@ def test_folded_encoder_follows_the_inference_layout(pretrained_policy):
     torch.testing.assert_close(branch._embed(batch), default, atol=1e-5, rtol=1e-5)
 
 
+def test_bfloat16_trunks_run_the_folded_encoder_in_bfloat16(pretrained_policy, monkeypatch):
+    """`inference_bfloat16_trunks`: in CPU eval mode the folded copy's f_v and f_t run as bfloat16 copies and
+    the embeddings stay close to float32's; the stored encoder is untouched."""
+    monkeypatch.setattr("lerobot_lvtg.policies.act_lvtg.modeling_act_lvtg.bfloat16_supported", lambda: True)
+    policy = copy.deepcopy(pretrained_policy)
+    policy.config.inference_bfloat16_trunks = True
+    branch = policy.model.tactile_branch
+    branch.bfloat16_trunks, branch._folded = True, None
+    batch = _with_raw_inputs(random_batch())
+    policy.eval()
+    reference = copy.deepcopy(pretrained_policy).eval()
+    with policy._inference_convolutions():
+        embeddings = branch._embed(batch)
+    folded = branch.inference_encoder()
+    for trunk in (folded.f_v, folded.f_t):
+        fast = trunk.__dict__["_bfloat16_inference_copy"][0]
+        assert next(fast.parameters()).dtype == torch.bfloat16
+    expected = reference.model.tactile_branch._embed(batch)
+    assert embeddings.dtype == torch.float32 and not torch.equal(embeddings, expected)
+    torch.testing.assert_close(embeddings, expected, atol=0.02, rtol=0.0)
+    assert type(branch.encoder.f_v) is type(reference.model.tactile_branch.encoder.f_v)
+
+
 def test_finetuning_trains_the_tactile_tower_only(encoder_dir):
     torch.manual_seed(0)
     cfg = tiny_lvtg_config(

@@ -104,6 +104,11 @@ class ACTLVTGConfig(ACTConfig):
             native kernels meanwhile). At batch 1 and small images (96x128 RGB, 48x64 tactile) oneDNN's
             per-call set-up costs more than it saves (`benchmarks/bench_policy.py`). The same function up to
             float rounding.
+        inference_bfloat16_trunks: While the policy predicts on CPU in eval mode, its convolutional trunks
+            (ACT's RGB backbone, the raw tactile trunks, the frozen encoder's f_v and f_t) compute in
+            bfloat16 through oneDNN, everything after them in float32 (`bfloat16_trunks.py`). Only on a CPU
+            with bfloat16 dot products (AVX512-BF16 or AMX; elsewhere it stays float32, with a warning).
+            Not the same function: a trunk's features move by about 0.5 % of their range. False (default).
         relative_action_joints: Action dimensions, by name (a name that equals or contains an entry, case
             insensitive, e.g. ["gripper"]), predicted as offsets from the state at the chunk's start and
             standardised per chunk step; the policy converts them back, so the robot still receives
@@ -172,6 +177,7 @@ class ACTLVTGConfig(ACTConfig):
     input_image_size: list[int] | None = None
     inference_channels_last: bool = True
     inference_native_convolutions: bool = True
+    inference_bfloat16_trunks: bool = False
     # Action targets.
     relative_action_joints: list[str] = field(default_factory=list)
     relative_action_anchor: str = "state"

@@ -54,6 +54,11 @@ from torch import Tensor, nn
 from torchvision.models._utils import IntermediateLayerGetter
 from torchvision.ops.misc import FrozenBatchNorm2d
 
+from lerobot_lvtg.policies.act_lvtg.bfloat16_trunks import (
+    bfloat16_supported,
+    bfloat16_trunks,
+    run_in_bfloat16,
+)
 from lerobot_lvtg.policies.act_lvtg.configuration_act_lvtg import ACTLVTGConfig
 from lerobot_lvtg.policies.act_lvtg.relative_actions import (
     MIN_OFFSET_STD,
@@ -249,6 +254,7 @@ class FrozenEncoderTokens(nn.Module):
         self.use_visual = config.tactile_use_visual_embedding
         self.feature_map_tokens = config.tactile_tokens == "feature_map"
         self.cache_features = config.tactile_cache_features
+        self.bfloat16_trunks = config.inference_bfloat16_trunks
         embed_dim = enc_cfg.embed_dim
         d = config.dim_model
         self.tactile_proj = nn.Linear(embed_dim, d)
@@ -284,7 +290,11 @@ class FrozenEncoderTokens(nn.Module):
         layout = torch.contiguous_format if reference.is_contiguous() else torch.channels_last
         placement = (reference.device, reference.dtype, layout, versions)
         if self._folded is None or self._folded[1] != placement:
-            self._folded = (self.encoder.folded_for_inference().to(memory_format=layout), placement)
+            folded = self.encoder.folded_for_inference().to(memory_format=layout)
+            if self.bfloat16_trunks:
+                run_in_bfloat16(folded.f_v)
+                run_in_bfloat16(folded.f_t)
+            self._folded = (folded, placement)
         return self._folded[0]
 
     def _embed(self, batch: dict[str, Tensor], encoder: nn.Module | None = None) -> Tensor:
@@ -449,6 +459,12 @@ class ACTLVTG(ACT):
                 config.relative_action_joints, config.action_feature_names, config.action_feature.shape[0]
             )
             self.command_token = PreviousCommandToken(len(dims), config.dim_model)
+        if config.inference_bfloat16_trunks:
+            # ACT's RGB backbone and the raw tactile trunks; the frozen encoder's folded copy is switched
+            # where it is built (`FrozenEncoderTokens.inference_encoder`).
+            for trunk in [getattr(self, "backbone", None), *getattr(self.tactile_branch, "backbones", [])]:
+                if trunk is not None:
+                    run_in_bfloat16(trunk)
         self._extra: tuple[Tensor, Tensor] | None = None
         if self.tactile_branch is not None or self.command_token is not None:
             self.encoder.register_forward_pre_hook(self._extend_encoder_input, with_kwargs=True)
@@ -811,17 +827,35 @@ class ACTLVTGPolicy(ACTPolicy):
 
     @contextlib.contextmanager
     def _inference_convolutions(self) -> Iterator[None]:
-        """PyTorch's native convolution kernels instead of oneDNN's while an eval-mode policy predicts on
-        CPU (`inference_native_convolutions`); the previous oneDNN setting is restored afterwards."""
-        if self.training or not self._on_cpu() or not self.config.inference_native_convolutions:
+        """While an eval-mode policy predicts on CPU: PyTorch's native convolution kernels instead of
+        oneDNN's (`inference_native_convolutions`; the previous oneDNN setting is restored afterwards),
+        and the trunks in bfloat16 (`inference_bfloat16_trunks`)."""
+        if self.training or not self._on_cpu():
             yield
             return
-        # Only the on/off switch: the other oneDNN flags are left as they are (None = unchanged).
-        previous = torch.backends.mkldnn.set_flags(False, None, None, None)[0]
-        try:
-            yield
-        finally:
-            torch.backends.mkldnn.set_flags(previous, None, None, None)
+        with bfloat16_trunks(self._bfloat16_trunks_usable()):
+            if not self.config.inference_native_convolutions:
+                yield
+                return
+            # Only the on/off switch: the other oneDNN flags are left as they are (None = unchanged).
+            previous = torch.backends.mkldnn.set_flags(False, None, None, None)[0]
+            try:
+                yield
+            finally:
+                torch.backends.mkldnn.set_flags(previous, None, None, None)
+
+    def _bfloat16_trunks_usable(self) -> bool:
+        """`inference_bfloat16_trunks`, where the CPU has bfloat16 dot products (else float32, said once)."""
+        if not self.config.inference_bfloat16_trunks:
+            return False
+        if not hasattr(self, "_bfloat16_usable"):
+            self._bfloat16_usable = bfloat16_supported()
+            if not self._bfloat16_usable:
+                logger.warning(
+                    "`inference_bfloat16_trunks=true`, but this CPU has no bfloat16 dot-product instructions "
+                    "(AVX512-BF16 or AMX): the trunks stay float32."
+                )
+        return self._bfloat16_usable
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor]) -> Tensor:
