@@ -44,16 +44,18 @@ PRESETS = {
               "heldout_demos": 2, "curve_points": 2, "curve_episodes": 1},
     "small": {"demos": 20, "pretrain_steps": 200, "train_steps": 300, "eval_episodes": 20, "seeds": [0], "tasks": list(TASKS)},
     # Two variants at a time, one torch thread each: more training steps per second on 2 cores. The demos'
-    # executed-command noise leaves the expert completing 39 of 40 (no noise across the jaws: y noise
-    # while gripping crushes the box).
+    # executed-command noise (none across the jaws: y noise while gripping crushes the box) leaves the
+    # expert completing 33 of 40 (3 crushed, 4 slipped); every state is still labelled with the expert's
+    # own command. 0.3 mm on the grip (0.15 before: 39 of 40) puts over-squeezed states and the command
+    # that backs out of them in the demos, which is what the policies' crushes on stiff fingers lacked.
     "cpu": {"demos": 40, "pretrain_steps": 600, "train_steps": 3000, "eval_episodes": 50, "seeds": [0],
             "tasks": ["fragile_grasp"], "curve_points": 3, "curve_episodes": 10,
             "execution_modes": ["ensemble:0.01"], "execution_episodes": 20, "execution_variants": ["raw"],
-            "demo_action_noise": {"hand_x": 0.003, "hand_z": 0.003, "gripper": 0.00015}, "jobs": 2},
+            "demo_action_noise": {"hand_x": 0.003, "hand_z": 0.003, "gripper": 0.0003}, "jobs": 2},
     # One task on one H100-class GPU in about 8 minutes (sim and rendering stay on the CPU cores): not yet run.
     "gpu": {"demos": 60, "pretrain_steps": 600, "train_steps": 4000, "eval_episodes": 50, "seeds": [0],
             "tasks": ["fragile_grasp"], "batch_size": 32, "pretrain_batch_size": 64, "device": "cuda",
-            "demo_action_noise": {"hand_x": 0.003, "hand_z": 0.003, "gripper": 0.00015}, "generate_workers": 8},
+            "demo_action_noise": {"hand_x": 0.003, "hand_z": 0.003, "gripper": 0.0003}, "generate_workers": 8},
     "full": {"demos": 200, "pretrain_steps": 3000, "train_steps": 20000, "eval_episodes": 50, "seeds": [0, 1, 2],
                  "tasks": list(TASKS)},
 }  # fmt: skip

@@ -1,7 +1,8 @@
 """Convolutional trunks in bfloat16 while an eval-mode policy predicts on CPU (`inference_bfloat16_trunks`).
 
 On a CPU with bfloat16 dot-product instructions (AVX512-BF16, AMX), oneDNN runs a ResNet-18 trunk at batch
-1 with bfloat16 weights several times faster than PyTorch's float32 kernels. Only the trunks switch: each
+1 with bfloat16 weights faster than PyTorch's float32 kernels (`benchmarks/bench_policy.py` measures what
+that leaves of a whole `select_action`: x1.02-1.24 on 2 cores at the sim's sizes). Only the trunks switch: each
 runs as an inference copy with its batch norms folded and its weights in bfloat16, its inputs cast to
 bfloat16 and its outputs back to float32, so pooling, projections, the transformer and the action head
 keep computing in float32. The trunks' own weights and the checkpoint stay float32.

@@ -108,7 +108,8 @@ class ACTLVTGConfig(ACTConfig):
             (ACT's RGB backbone, the raw tactile trunks, the frozen encoder's f_v and f_t) compute in
             bfloat16 through oneDNN, everything after them in float32 (`bfloat16_trunks.py`). Only on a CPU
             with bfloat16 dot products (AVX512-BF16 or AMX; elsewhere it stays float32, with a warning).
-            Not the same function: a trunk's features move by about 0.5 % of their range. False (default).
+            Not the same function: a trunk's features move by up to about 1 % of their range, the actions
+            by about 0.002 dataset standard deviations (`benchmarks/bench_policy.py`). False (default).
         relative_action_joints: Action dimensions, by name (a name that equals or contains an entry, case
             insensitive, e.g. ["gripper"]), predicted as offsets from the state at the chunk's start and
             standardised per chunk step; the policy converts them back, so the robot still receives
