@@ -46,6 +46,17 @@ def bfloat16_trunks(enabled: bool = True) -> Iterator[None]:
         _ACTIVE.reset(token)
 
 
+@contextlib.contextmanager
+def onednn_enabled(enabled: bool) -> Iterator[None]:
+    """oneDNN's convolutions on or off for the block, restored afterwards. Only the on/off switch: the other
+    oneDNN flags are left as they are (`torch.backends.mkldnn.flags` would reset them to its defaults)."""
+    previous = torch.backends.mkldnn.set_flags(enabled, None, None, None)[0]
+    try:
+        yield
+    finally:
+        torch.backends.mkldnn.set_flags(previous, None, None, None)
+
+
 def _to_bfloat16(t: Tensor) -> Tensor:
     if not t.is_floating_point():
         return t
@@ -78,11 +89,8 @@ def _switchable(method: Callable, base: type[nn.Module]) -> Callable:
         fast = _bfloat16_copy(self, base)
         # bfloat16 convolutions are oneDNN's (PyTorch's native CPU kernels are several times slower in
         # bfloat16): oneDNN is on for the call even where `inference_native_convolutions` turned it off.
-        previous = torch.backends.mkldnn.set_flags(True, None, None, None)[0]
-        try:
+        with onednn_enabled(True):
             out = method(fast, *tree_map_only(Tensor, _to_bfloat16, args), **kwargs)
-        finally:
-            torch.backends.mkldnn.set_flags(previous, None, None, None)
         return tree_map_only(Tensor, lambda t: t.float() if t.is_floating_point() else t, out)
 
     return run

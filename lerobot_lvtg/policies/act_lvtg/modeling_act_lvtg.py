@@ -57,6 +57,7 @@ from torchvision.ops.misc import FrozenBatchNorm2d
 from lerobot_lvtg.policies.act_lvtg.bfloat16_trunks import (
     bfloat16_supported,
     bfloat16_trunks,
+    onednn_enabled,
     run_in_bfloat16,
 )
 from lerobot_lvtg.policies.act_lvtg.configuration_act_lvtg import ACTLVTGConfig
@@ -834,15 +835,11 @@ class ACTLVTGPolicy(ACTPolicy):
             yield
             return
         with bfloat16_trunks(self._bfloat16_trunks_usable()):
-            if not self.config.inference_native_convolutions:
+            if self.config.inference_native_convolutions:
+                with onednn_enabled(False):
+                    yield
+            else:
                 yield
-                return
-            # Only the on/off switch: the other oneDNN flags are left as they are (None = unchanged).
-            previous = torch.backends.mkldnn.set_flags(False, None, None, None)[0]
-            try:
-                yield
-            finally:
-                torch.backends.mkldnn.set_flags(previous, None, None, None)
 
     def _bfloat16_trunks_usable(self) -> bool:
         """`inference_bfloat16_trunks`, where the CPU has bfloat16 dot products (else float32, said once)."""
