@@ -7,7 +7,8 @@ run on sim frames exactly as on real ones:
 1. *Indentation* (a "band" method): an orthographic depth camera behind
    the gel gives the contact *shape* (the parts of the object within a thin band of the gel surface), and
    the pad's normal force gives its *magnitude*, ``delta0 = c * sqrt(F)`` measured from the deepest point.
-   Shear (the object pulling along the pad) drags the imprint along with the gel surface.
+   Shear (the object pulling along the pad) drags the imprint along with the gel surface, in proportion
+   to the force, fractions of a pixel included.
 2. *Gel image* (in rectified gel coordinates): a no-contact gel whose brightness grows towards the LED
    strip at the bottom edge, ``exp(alpha * y / H)`` (the gradient the enhancement's mask ``W(y)`` removes),
    with a faint pigment texture; contact darkens it in proportion to depth, with a bright rim.
@@ -112,14 +113,28 @@ def indentation_map(
     delta0 = PRESS_GAIN * np.sqrt(normal_force)
     dmin = float(depth[near].min())
     ind = np.where(near, np.clip(delta0 - (depth - dmin), 0.0, None), 0.0).astype(np.float32)
-    shift = int(round(SHEAR_PX_PER_N * shear_down))
-    if shift:
-        ind = np.roll(ind, shift, axis=0)
-        if shift > 0:
-            ind[:shift] = 0.0
-        else:
-            ind[shift:] = 0.0
-    return ind
+    # A camera pixel integrates light over its area, so a drag of a fraction of a pixel shows as the
+    # imprint's edge rows changing intensity: blend the two whole-pixel shifts around the drag.
+    drag = SHEAR_PX_PER_N * shear_down
+    whole = int(np.floor(drag))
+    frac = np.float32(drag - whole)
+    if frac == 0:  # no shear, or a whole number of rows: nothing to blend
+        return _shift_rows(ind, whole)
+    return (1 - frac) * _shift_rows(ind, whole) + frac * _shift_rows(ind, whole + 1)
+
+
+def _shift_rows(image: np.ndarray, rows: int) -> np.ndarray:
+    """`image` moved down by `rows` (up if negative), zeros where it uncovers."""
+    if rows == 0:
+        return image
+    out = np.zeros_like(image)
+    if abs(rows) >= image.shape[0]:
+        return out
+    if rows > 0:
+        out[rows:] = image[:-rows]
+    else:
+        out[:rows] = image[-rows:]
+    return out
 
 
 def gel_image(reference: np.ndarray, indentation: np.ndarray) -> np.ndarray:

@@ -12,9 +12,11 @@ from lerobot_lvtg.scripts.lvtg_calibrate import (
 )
 from lerobot_lvtg.sim.fingers import (
     LED_ALPHA,
+    SHEAR_PX_PER_N,
     FingerCamera,
     build_sim_calibration,
     gel_image,
+    indentation_map,
     no_contact_frames,
     sim_finger_calibration,
 )
@@ -102,3 +104,24 @@ def test_gel_image_darkens_with_depth():
     shallow = np.full((48, 64), 0.0003, np.float32)
     deep = np.full((48, 64), 0.0009, np.float32)
     assert gel_image(ref, deep).mean() < gel_image(ref, shallow).mean() < ref.mean()
+
+
+def test_shear_drags_the_imprint_in_proportion_also_below_one_row():
+    """The imprint's centroid moves `SHEAR_PX_PER_N` rows per newton of shear along the pad, fractions of a
+    row included (a camera pixel averages the light over its area), with its total depth kept; a drag of a
+    whole number of rows is that exact shift."""
+    depth = np.full((48, 64), 0.02, np.float32)
+    depth[18:26, 24:40] = 0.0  # a flat patch pressed into the gel, away from the edges
+    rows = np.arange(48, dtype=np.float64)[:, None]
+
+    def centroid(ind):
+        return float((ind * rows).sum() / ind.sum())
+
+    still = indentation_map(depth, 1.0, 0.0, gel_depth=0.0005)
+    for shear in (0.1, 0.3, 0.5, 1.0, -0.4):
+        dragged = indentation_map(depth, 1.0, shear, gel_depth=0.0005)
+        assert centroid(dragged) - centroid(still) == pytest.approx(SHEAR_PX_PER_N * shear, abs=1e-4)
+        assert dragged.sum() == pytest.approx(still.sum(), rel=1e-5)
+    two_rows = indentation_map(depth, 1.0, 2 / SHEAR_PX_PER_N, gel_depth=0.0005)
+    np.testing.assert_allclose(two_rows[2:], still[:-2], atol=1e-9)
+    assert not two_rows[:2].any()
