@@ -243,6 +243,13 @@ def test_bfloat16_trunks_run_the_folded_encoder_in_bfloat16(pretrained_policy, m
     assert embeddings.dtype == torch.float32 and not torch.equal(embeddings, expected)
     torch.testing.assert_close(embeddings, expected, atol=0.02, rtol=0.0)
     assert type(branch.encoder.f_v) is type(reference.model.tactile_branch.encoder.f_v)
+    # Built under `torch.inference_mode` (as `lerobot-eval` and `lvtg-sim-eval` call the policy), the
+    # folded copy holds inference tensors, which have no version counter: the same embeddings.
+    branch._folded = None
+    with torch.inference_mode(), policy._inference_convolutions():
+        in_inference_mode = branch._embed(batch)
+    assert next(branch.inference_encoder().f_v.parameters()).is_inference()
+    torch.testing.assert_close(in_inference_mode, embeddings, atol=1e-6, rtol=0.0)
 
 
 def test_finetuning_trains_the_tactile_tower_only(encoder_dir):

@@ -68,8 +68,12 @@ def _bfloat16_copy(trunk: nn.Module, base: type[nn.Module]) -> nn.Module:
     kept outside the module tree (not in the state dict) and rebuilt once the weights change."""
     params = list(trunk.parameters())
     # In-place updates (an optimiser step, a state-dict load) bump the version counters; a copied or moved
-    # module has new storage.
-    key = (params[0].data_ptr(), params[0].device, sum(p._version for p in params))
+    # module has new storage. A trunk built under `torch.inference_mode` (the frozen encoder's folded copy,
+    # made on the first call of `lerobot-eval`) holds inference tensors, which have no version counter and
+    # cannot be updated in place outside that mode: the folded copy is rebuilt instead when its source
+    # changes.
+    versions = sum(0 if p.is_inference() else p._version for p in params)
+    key = (params[0].data_ptr(), params[0].device, versions)
     cached = trunk.__dict__.get("_bfloat16_inference_copy")
     if cached is not None and cached[1] == key:
         return cached[0]
