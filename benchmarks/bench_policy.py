@@ -17,6 +17,12 @@ folded, against the unfolded encoder in the same run, the convolutions channels-
 (PyTorch's counter) are set against the rate a large matrix product sustains in the same run: the latency
 that the same arithmetic would take at that rate, the floor that kernel work alone can approach.
 
+The interleaved timing runs each `select_action` between training steps, in one process that holds every
+case's policy and optimiser. A deployed policy runs it once per control step with nothing as heavy in
+between, so each act_lvtg mode (and `act` with the same streams) is also timed as a control loop: alone
+in its own process, `--loop_calls` consecutive calls, median and 90th percentile. The 40 ms target is
+judged on both.
+
 Usage:
 
 ```shell
@@ -76,6 +82,14 @@ CASES = {
 }
 BASELINE_CASES = ("unfolded", "default layout", "oneDNN")
 OPTION_CASES = ("bfloat16",)
+LOOP_CASES = (
+    "act (RGB + tactile as cameras)",
+    *(
+        f"act_lvtg {mode}{suffix}"
+        for suffix in ("", ", bfloat16 trunks")
+        for mode in ("none", "raw", "pretrained")
+    ),
+)
 
 
 def _features(args, tactile_as_cameras: bool, with_tactile: bool):
@@ -303,6 +317,38 @@ def peak_memory(name: str, args) -> float:
     return float("nan")
 
 
+def control_loop_latency(name: str, args) -> dict:
+    """`select_action` wall times (s) of one case called `args.loop_calls` times in a row, after
+    `args.warmup + 2` untimed calls, in this process: median and 90th percentile."""
+    import torch
+
+    torch.set_num_threads(args.threads)
+    device = torch.device(args.device)
+    policy, batch, _ = build_case(name, args)
+    for _ in range(args.warmup + 2):
+        select_action(policy, batch)
+    times = sorted(_timed(lambda: select_action(policy, batch), device) for _ in range(args.loop_calls))
+    return {
+        "select_action_loop_s_median": statistics.median(times),
+        "select_action_loop_s_p90": times[min(len(times) - 1, int(0.9 * len(times)))],
+    }
+
+
+def _child(args, **case) -> dict:
+    """Run this script for one case in a fresh process (`--case` / `--loop_case`) and return its JSON."""
+    cmd = [sys.executable, __file__, *(f"--{k}={v}" for k, v in case.items())]
+    cmd += [
+        f"--{k}={v}"
+        for k, v in vars(args).items()
+        if k not in ("case", "loop_case", "skip_memory", "skip_loop") and v is not None
+    ]
+    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    if out.returncode != 0:
+        raise RuntimeError(f"case {case} failed:\n{out.stderr[-3000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
 def _encoder(args) -> Path:
     """A randomly initialised LVTG encoder for the bench's keys (timing does not depend on training)."""
     import torch
@@ -334,35 +380,36 @@ def main() -> None:
     p.add_argument("--warmup", type=int, default=1)
     p.add_argument("--output", type=Path, default=RESULTS, help="results JSON (default results/policy.json)")
     p.add_argument("--skip_memory", action="store_true", help="skip the per-case peak-memory subprocesses")
+    p.add_argument("--loop_calls", type=int, default=50, help="consecutive calls of each control-loop case")
+    p.add_argument("--skip_loop", action="store_true", help="skip the per-mode control-loop subprocesses")
     p.add_argument("--case", help=argparse.SUPPRESS)
+    p.add_argument("--loop_case", help=argparse.SUPPRESS)
     p.add_argument("--tmp", help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.case:  # peak-memory child process
         print(json.dumps({"peak_memory_mb": peak_memory(args.case, args)}))
         return
+    if args.loop_case:  # control-loop child process
+        print(json.dumps(control_loop_latency(args.loop_case, args)))
+        return
 
     with tempfile.TemporaryDirectory() as tmp:
         args.tmp = tmp
+        _encoder(args)  # written once, before the children that load it
         memory = {}
         for name in CASES:  # before the timing run, while this process is small
             if args.skip_memory:
                 memory[name] = {"peak_memory_mb": float("nan")}
                 continue
-            cmd = [sys.executable, __file__, f"--case={name}"]
-            cmd += [
-                f"--{k}={v}"
-                for k, v in vars(args).items()
-                if k not in ("case", "skip_memory") and v is not None
-            ]
-            env = {**os.environ, "HF_HUB_OFFLINE": "1"}
-            out = subprocess.run(cmd, capture_output=True, text=True, env=env)
-            if out.returncode != 0:
-                raise RuntimeError(f"case {name!r} failed:\n{out.stderr[-3000:]}")
-            memory[name] = json.loads(out.stdout.strip().splitlines()[-1])
+            memory[name] = _child(args, case=name)
             print(f"  peak memory of {name}", flush=True)
+        loop = {}
+        for name in () if args.skip_loop else LOOP_CASES:  # one at a time, nothing else of ours running
+            loop[name] = _child(args, loop_case=name)
+            print(f"  control loop of {name}", flush=True)
         results = time_cases(args)
         for name in CASES:
-            results[name].update(memory[name])
+            results[name].update(memory[name], **loop.get(name, {}))
 
     base = {stat: results["act (RGB only)"][f"step_s_{stat}"] for stat in ("median", "min")}
     same = {stat: results["act (RGB + tactile as cameras)"][f"step_s_{stat}"] for stat in ("median", "min")}
@@ -407,6 +454,13 @@ def main() -> None:
               f"(x{default / ours:.2f})")  # fmt: skip
         print(f"select_action {mode}: native convolutions {ours * 1e3:.1f} ms, oneDNN {onednn * 1e3:.1f} ms "
               f"(x{onednn / ours:.2f})")  # fmt: skip
+    if loop:
+        print(f"select_action as a control loop ({args.loop_calls} consecutive calls, each case alone in "
+              "its process): median / p90 ms")  # fmt: skip
+        for name in LOOP_CASES:
+            r = results[name]
+            print(f"  {name:<40}{r['select_action_loop_s_median'] * 1e3:>7.1f}"
+                  f"{r['select_action_loop_s_p90'] * 1e3:>7.1f}")  # fmt: skip
     for mode in ("none", "raw", "pretrained"):
         ours, bf16 = latency[f"act_lvtg {mode}"], latency[f"act_lvtg {mode}, bfloat16 trunks"]
         change = results[f"act_lvtg {mode}, bfloat16 trunks"]["bfloat16_max_action_change"]
@@ -429,11 +483,24 @@ def main() -> None:
         ]
         <= 1.3 * same_latency,
     }
+    if loop:
+        loop_latency = {name: results[name]["select_action_loop_s_median"] for name in LOOP_CASES}
+        targets["select_action < 40 ms in every act_lvtg mode as a control loop (medians)"] = all(
+            loop_latency[f"act_lvtg {mode}"] < 0.040 for mode in ("none", "raw", "pretrained")
+        )
+        targets["select_action < 40 ms in every act_lvtg mode with bfloat16 trunks as a control loop"] = all(
+            loop_latency[f"act_lvtg {mode}, bfloat16 trunks"] < 0.040
+            for mode in ("none", "raw", "pretrained")
+        )
+        targets["pretrained select_action <= 1.3x act with the same image streams as a control loop"] = (
+            loop_latency["act_lvtg pretrained"] <= 1.3 * loop_latency["act (RGB + tactile as cameras)"]
+        )
     for target, ok in targets.items():
         print(f"target {target}: {'met' if ok else 'NOT met'}")
     from lerobot_lvtg.policies.act_lvtg.bfloat16_trunks import bfloat16_supported
 
-    settings = {k: v for k, v in vars(args).items() if k not in ("case", "tmp", "skip_memory", "output")}
+    skipped = ("case", "loop_case", "tmp", "skip_memory", "skip_loop", "output")
+    settings = {k: v for k, v in vars(args).items() if k not in skipped}
     settings["cpu_bfloat16"] = bfloat16_supported()
     payload = {"settings": settings, "results": results,
                "targets": targets}  # fmt: skip

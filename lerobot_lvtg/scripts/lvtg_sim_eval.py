@@ -21,6 +21,7 @@ import logging
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import numpy as np
 from lerobot.configs import parser
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.utils.utils import init_logging
@@ -95,9 +96,12 @@ class SimEvalConfig:
         return ["policy"]
 
 
-def evaluate_policy(cfg: SimEvalConfig, seeds, trace: list[dict] | None = None) -> list:
+def evaluate_policy(
+    cfg: SimEvalConfig, seeds, trace: list[dict] | None = None, latencies: list[float] | None = None
+) -> list:
     """Roll a trained LeRobot policy out in the env, the way `lerobot-eval` does, keeping the sim's events;
-    with `trace` (a list), every step's `lerobot_lvtg.sim.trace.step_record` is appended to it."""
+    with `trace` (a list), every step's `lerobot_lvtg.sim.trace.step_record` is appended to it, and with
+    `latencies` (a list), every step's `select_action` wall time (s)."""
     from lerobot_lvtg.sim.env import LVTGSimEnv
     from lerobot_lvtg.sim.policy_rollout import SimPolicy, run_policy_episode
 
@@ -109,6 +113,23 @@ def evaluate_policy(cfg: SimEvalConfig, seeds, trace: list[dict] | None = None) 
         return [run_policy_episode(env, policy, int(seed), trace)[0] for seed in seeds]
     finally:
         env.close()
+        if latencies is not None:
+            latencies.extend(policy.select_action_seconds)
+
+
+def latency_summary(seconds: list[float]) -> dict:
+    """Median, 90th percentile and maximum (ms) of `select_action` wall times, the call count and the
+    torch threads they ran on (what the 40 ms control period of 25 fps is set against)."""
+    import torch
+
+    ms = np.asarray(seconds, dtype=float) * 1e3
+    return {
+        "median": float(np.median(ms)),
+        "p90": float(np.quantile(ms, 0.9)),
+        "max": float(ms.max()),
+        "calls": int(ms.size),
+        "torch_threads": torch.get_num_threads(),
+    }
 
 
 def run(cfg: SimEvalConfig) -> dict:
@@ -119,7 +140,9 @@ def run(cfg: SimEvalConfig) -> dict:
     extra = {}
     trace = [] if cfg.trace_path else None
     if cfg.controller == "policy":
-        results = evaluate_policy(cfg, seeds, trace)
+        latencies = []
+        results = evaluate_policy(cfg, seeds, trace, latencies)
+        extra["select_action_latency_ms"] = latency_summary(latencies)
         name = f"policy ({cfg.policy.type})"
     elif cfg.controller == "expert":
         settings, details = {}, []
@@ -158,6 +181,10 @@ def run(cfg: SimEvalConfig) -> dict:
     metrics = {"task": cfg.env.task, "controller": cfg.controller, **episode_metrics(results), **extra}
     print(f"lvtg_sim task {cfg.env.task!r}, seeds {cfg.seed}..{cfg.seed + cfg.n_episodes - 1}")
     print(format_metrics(name, metrics))
+    if "select_action_latency_ms" in metrics:
+        lat = metrics["select_action_latency_ms"]
+        print(f"select_action: median {lat['median']:.1f} ms, p90 {lat['p90']:.1f} ms, max {lat['max']:.1f} ms "
+              f"over {lat['calls']} calls on {lat['torch_threads']} torch threads")  # fmt: skip
     if cfg.output_path:
         out = Path(cfg.output_path)
         payload = {**metrics, "per_episode": [asdict(r) for r in results]}

@@ -9,6 +9,7 @@ commands as its actions. Training on such episodes is DAgger (Ross et al., 2011)
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +22,10 @@ from lerobot_lvtg.utils.paths import require_safetensors_file
 
 class SimPolicy:
     """A trained policy with its pre/post-processors and the env's, run the way `lerobot-eval` runs it.
+
+    Every call's `select_action` wall time is appended to `select_action_seconds`: the latency a
+    reactive policy has to keep under the control period, measured in the loop it runs in (between calls
+    the sim steps and renders, as a robot reads its cameras).
 
     Args:
         policy_cfg: The checkpoint's config (`PreTrainedConfig.from_pretrained`, `pretrained_path` set).
@@ -41,6 +46,7 @@ class SimPolicy:
             preprocessor_overrides={"device_processor": {"device": str(self.policy.config.device)}},
         )  # fmt: skip
         self.env_pre, self.env_post = make_env_pre_post_processors(env_cfg=env_cfg, policy_cfg=policy_cfg)
+        self.select_action_seconds: list[float] = []
 
     def reset(self) -> None:
         self.policy.reset()
@@ -57,7 +63,9 @@ class SimPolicy:
         observation["task"] = [task_description]
         observation = self.pre(self.env_pre(observation))
         with torch.inference_mode():
+            start = time.perf_counter()
             action = self.policy.select_action(observation)
+            self.select_action_seconds.append(time.perf_counter() - start)
         return self.env_post({"action": self.post(action)})["action"].squeeze(0).cpu().numpy()
 
 

@@ -353,6 +353,10 @@ def test_lerobot_eval_runs_a_checkpoint_with_the_cpu_profiles_reactive_execution
     metrics = json.loads(out_json.read_text())
     assert metrics["episodes"] == 2 and len(metrics["per_episode"]) == 2
     assert {"completion_rate", "completion_ci95", "duration_s", "slip_count", "damage_count"} <= set(metrics)
+    # One select_action latency per control step of every episode.
+    latency = metrics["select_action_latency_ms"]
+    assert latency["calls"] == sum(e["steps"] for e in metrics["per_episode"])
+    assert 0 < latency["median"] <= latency["p90"] <= latency["max"]
     # In process, the same evaluation: one chunk is predicted per control step, and ensembled.
     from lerobot.configs.policies import PreTrainedConfig
 
@@ -375,11 +379,12 @@ def test_lerobot_eval_runs_a_checkpoint_with_the_cpu_profiles_reactive_execution
         return original(self, batch)
 
     ACTLVTGPolicy.predict_action_chunk = counting
+    latencies = []
     try:
-        results = evaluate_policy(cfg, [5])
+        results = evaluate_policy(cfg, [5], latencies=latencies)
     finally:
         ACTLVTGPolicy.predict_action_chunk = original
-    assert len(calls) == results[0].steps and all(ensembled)
+    assert len(calls) == results[0].steps == len(latencies) and all(ensembled)
 
 
 def test_teleop_without_its_robot_names_the_id(tmp_path):
