@@ -79,9 +79,16 @@ CASES = {
         "tactile_mode": "pretrained",
         "bfloat16": True,
     },
+    # Without the frozen visual embedding v (`tactile_use_visual_embedding=false`): the RGB frame goes through
+    # ACT's backbone only, not also through the encoder's f_v.
+    "act_lvtg pretrained, no visual embedding": {
+        "policy": "act_lvtg",
+        "tactile_mode": "pretrained",
+        "no_visual_embedding": True,
+    },
 }
 BASELINE_CASES = ("unfolded", "default layout", "oneDNN")
-OPTION_CASES = ("bfloat16",)
+OPTION_CASES = ("bfloat16", "no visual embedding")
 LOOP_CASES = (
     "act (RGB + tactile as cameras)",
     *(
@@ -89,6 +96,7 @@ LOOP_CASES = (
         for suffix in ("", ", bfloat16 trunks")
         for mode in ("none", "raw", "pretrained")
     ),
+    "act_lvtg pretrained, no visual embedding",
 )
 
 
@@ -164,6 +172,7 @@ def build_case(name: str, args):
             "inference_channels_last": not case.get("default_layout"),
             "inference_native_convolutions": not case.get("onednn"),
             "inference_bfloat16_trunks": bool(case.get("bfloat16")),
+            "tactile_use_visual_embedding": not case.get("no_visual_embedding"),
         }
         if case["tactile_mode"] == "pretrained":
             extra["tactile_encoder_path"] = str(_encoder(args))
@@ -466,6 +475,9 @@ def main() -> None:
         change = results[f"act_lvtg {mode}, bfloat16 trunks"]["bfloat16_max_action_change"]
         print(f"select_action {mode}: float32 {ours * 1e3:.1f} ms, bfloat16 trunks {bf16 * 1e3:.1f} ms "
               f"(x{ours / bf16:.2f} faster; actions move by at most {change:.4f} std)")  # fmt: skip
+    alone = latency["act_lvtg pretrained, no visual embedding"]
+    print(f"select_action pretrained: with the visual embedding {latency['act_lvtg pretrained'] * 1e3:.1f} ms, "
+          f"without (RGB encoded once) {alone * 1e3:.1f} ms")  # fmt: skip
     targets = {
         "pretrained <= 1.3x act with the same image streams (medians)": pre["step_vs_act_same_streams_median"]
         <= 1.3,
@@ -494,6 +506,9 @@ def main() -> None:
         )
         targets["pretrained select_action <= 1.3x act with the same image streams as a control loop"] = (
             loop_latency["act_lvtg pretrained"] <= 1.3 * loop_latency["act (RGB + tactile as cameras)"]
+        )
+        targets["pretrained select_action < 40 ms without the visual embedding as a control loop"] = (
+            loop_latency["act_lvtg pretrained, no visual embedding"] < 0.040
         )
     for target, ok in targets.items():
         print(f"target {target}: {'met' if ok else 'NOT met'}")

@@ -43,8 +43,10 @@ from lerobot_lvtg.utils.io import write_json_atomic
 TASKS = SIM_TASKS
 VARIANTS = ("none", "raw", "pretrained")
 # Variants beyond the paper's three (off by default), to measure what makes the pretrained policy read touch:
-# the encoder's tactile feature-map cells as extra tokens, or its tactile tower fine-tuned with the policy.
-EXTRA_VARIANTS = ("pretrained_feature_map", "pretrained_finetune")
+# the encoder's tactile feature-map cells as extra tokens, or its tactile tower fine-tuned with the policy;
+# and the pretrained policy without the frozen visual embedding v, whose RGB frame is then encoded once (by
+# ACT's backbone) instead of twice.
+EXTRA_VARIANTS = ("pretrained_feature_map", "pretrained_finetune", "pretrained_tactile_only")
 VARIANT_ARGS = {
     "none": ["--policy.tactile_mode=none"],
     "raw": ["--policy.tactile_mode=raw"],
@@ -55,6 +57,10 @@ VARIANT_ARGS = {
         "--policy.tactile_tokens=feature_map",
     ],
     "pretrained_finetune": ["--policy.tactile_mode=pretrained", "--policy.tactile_encoder_finetune=true"],
+    "pretrained_tactile_only": [
+        "--policy.tactile_mode=pretrained", "--policy.tactile_cache_features=true",
+        "--policy.tactile_use_visual_embedding=false",
+    ],
 }  # fmt: skip
 BASELINES = ("expert", "blind")
 CONTROLLER_NAMES = {
@@ -63,6 +69,7 @@ CONTROLLER_NAMES = {
     "pretrained": "+ pretraining",
     "pretrained_feature_map": "+ pretraining, feature-map tokens",
     "pretrained_finetune": "+ pretraining, f_t fine-tuned",
+    "pretrained_tactile_only": "+ pretraining, no visual embedding",
     "expert": "expert (touch)",
     "blind": "best blind constant",
 }

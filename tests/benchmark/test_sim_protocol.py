@@ -6,9 +6,17 @@ import sys
 import threading
 from pathlib import Path
 
+import draccus
 import pytest
 
-from lerobot_lvtg.benchmark.sim_protocol import ProtocolBudget, execution_args, pooled_completion
+from lerobot_lvtg.benchmark.sim_protocol import (
+    EXTRA_VARIANTS,
+    VARIANTS,
+    ProtocolBudget,
+    execution_args,
+    pooled_completion,
+)
+from lerobot_lvtg.policies.act_lvtg.configuration_act_lvtg import ACTLVTGConfig
 from lerobot_lvtg.utils.commands import run_command
 
 
@@ -47,6 +55,33 @@ def test_budget_policy_args_carry_execution_and_relative_targets():
         ProtocolBudget(n_action_steps=5)
     with pytest.raises(ValueError, match="curve_points"):
         ProtocolBudget(train_steps=10, curve_points=3)
+
+
+# Each variant's (tactile_mode, tactile_use_visual_embedding, tactile_tokens, tactile_encoder_finetune).
+VARIANT_CONFIGS = {
+    "none": ("none", True, "pooled", False),
+    "raw": ("raw", True, "pooled", False),
+    "pretrained": ("pretrained", True, "pooled", False),
+    "pretrained_feature_map": ("pretrained", True, "feature_map", False),
+    "pretrained_finetune": ("pretrained", True, "pooled", True),
+    "pretrained_tactile_only": ("pretrained", False, "pooled", False),
+}
+
+
+def test_every_variant_is_the_act_lvtg_config_it_names():
+    """Each variant's arguments, with the budget's, parse into the `act_lvtg` config that its name says."""
+    assert set(VARIANT_CONFIGS) == {*VARIANTS, *EXTRA_VARIANTS}
+    budget = ProtocolBudget()
+    for variant, expected in VARIANT_CONFIGS.items():
+        args = [*budget.policy_args(), *budget.variant_args(variant)]
+        cfg = draccus.parse(ACTLVTGConfig, args=[a.replace("--policy.", "--", 1) for a in args])
+        got = (
+            cfg.tactile_mode,
+            cfg.tactile_use_visual_embedding,
+            cfg.tactile_tokens,
+            cfg.tactile_encoder_finetune,
+        )
+        assert got == expected, variant
 
 
 def test_run_command_reuses_an_existing_output(tmp_path):

@@ -108,6 +108,35 @@ def test_feature_map_tokens_and_no_visual_token(encoder_dir):
     assert tokens.shape[0] == 1 + 2 * 4 and bool(is_tactile.all())
 
 
+def test_without_the_visual_embedding_the_rgb_frame_is_encoded_once(encoder_dir, monkeypatch):
+    """With `tactile_use_visual_embedding=false` only ACT's backbone sees the RGB frame: f_v never runs, and
+    the tactile token is the frozen t alone."""
+    policy = ACTLVTGPolicy(
+        tiny_lvtg_config(
+            tactile_mode="pretrained",
+            tactile_encoder_path=str(encoder_dir),
+            tactile_use_visual_embedding=False,
+        )
+    ).eval()
+    visual_calls = []
+    original = LVTGEncoder.visual_features
+    monkeypatch.setattr(
+        LVTGEncoder,
+        "visual_features",
+        lambda self, rgb: visual_calls.append(rgb.shape) or original(self, rgb),
+    )
+    batch = _with_raw_inputs(random_batch())
+    with torch.no_grad():
+        policy.predict_action_chunk(batch)
+        tokens, _, is_tactile = policy.model.tactile_branch(batch)
+    assert visual_calls == [] and tokens.shape[0] == 1 and bool(is_tactile.all())
+    branch = policy.model.tactile_branch
+    expected = branch.tactile_proj(
+        branch.encoder.encode_tactile({k: batch[k] for k in TACTILE_KEYS}, batch[raw_input_key(OBS_STATE)])
+    )
+    torch.testing.assert_close(tokens[0], expected, atol=1e-4, rtol=1e-4)
+
+
 def test_feature_cache_matches_uncached(pretrained_policy):
     policy = copy.deepcopy(pretrained_policy)
     branch = policy.model.tactile_branch
