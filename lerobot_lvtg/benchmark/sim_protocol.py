@@ -107,7 +107,7 @@ class ProtocolBudget:
             held-out demos are always clean, so the offline error is measured on the expert's own states.
         demo_action_noise_correlation: `lvtg-sim-generate --action_noise_correlation`.
         expert_grip_control: The grasping experts' grip law ("threshold" or "servo", see
-            `FragileGraspExpert`; None = their default), for the demos, the held-out demos, the DAgger
+            `FragileGraspExpert` and `PourExpert`; None = their default), for the demos, the held-out demos, the DAgger
             labels and the expert's row alike. Tasks whose expert has no grip law ignore it.
         pretrain_batch_size: Encoder batch size (in-batch negatives + 1).
         pretrain_lr: Encoder learning rate (AdamW, linear warm-up over min(100, steps / 10) steps).

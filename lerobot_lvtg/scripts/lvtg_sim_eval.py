@@ -55,7 +55,8 @@ class SimEvalConfig:
     # own, 3 mm), and whether they re-centre by touch (None: they do). How precise must vision be?
     expert_position_error: float | None = None
     expert_centre_by_touch: bool | None = None
-    # The grasping experts' grip law: "threshold" or "servo" (see `FragileGraspExpert`); None: its default.
+    # The grasping experts' grip law: "threshold" or "servo" (see `FragileGraspExpert`, `PourExpert`);
+    # None: its default.
     expert_grip_control: str | None = None
 
     def __post_init__(self):

@@ -234,8 +234,17 @@ class FixedSqueezeBlind(_GraspLiftScript):
 
 
 class PourExpert(FragileGraspExpert):
-    """Grasp gently (0.9-1.2 N), then tighten whenever the shear/normal ratio on a pad nears the friction
-    cone (incipient slip, what the gel shows as the imprint dragging down), capped below F_break."""
+    """Grasp gently (0.9-1.2 N), then tighten as the load grows, capped below F_break.
+
+    * ``"threshold"`` (default): tighten 0.2 mm whenever the shear/normal ratio on a pad passes
+      `SLIP_RATIO` (incipient slip, what the gel shows as the imprint dragging down) and no pad is at
+      `FORCE_CAP`; the grip never opens.
+    * ``"servo"``: the grasp servo of `FragileGraspExpert`, and once lifted a force servo whose target
+      follows the shear: each pad should press at least shear / `SLIP_RATIO` (and the grasp's f*), no pad
+      more than `FORCE_CAP`. The grip change is `SERVO_GAIN` x the force error, so it opens a grip that
+      squeezes past the cap and closes in proportion to how far the hold lags the load: a continuous
+      function of the forces the gel shows, instead of a step at a ratio threshold.
+    """
 
     lift_height = 0.08
     lift_steps = 20
@@ -248,9 +257,19 @@ class PourExpert(FragileGraspExpert):
 
     def hold_step(self, normal):
         touch = self.task.physics.touch()
+        if self.grip_control == "servo":
+            self.servo_hold(touch)
+            return
         ratio = float(np.max(touch.shear / np.maximum(touch.normal, 1e-3)))
         if ratio > self.SLIP_RATIO and normal.max() < self.FORCE_CAP:
             self.grip -= 0.0002
+
+    def servo_hold(self, touch) -> None:
+        """One step of the lifted force servo (see the class docstring); positive error closes."""
+        lacking = float(np.max(touch.shear / self.SLIP_RATIO - touch.normal))
+        lacking = max(lacking, self.f_target - float(touch.normal.min()))
+        error = min(lacking, self.FORCE_CAP - float(touch.normal.max()))
+        self.grip -= float(np.clip(self.SERVO_GAIN * error, -self.SERVO_MAX_OPEN, self.SERVO_MAX_SQUEEZE))
 
     @property
     def grips_by_touch_when_lifted(self):

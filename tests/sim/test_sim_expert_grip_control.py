@@ -145,3 +145,69 @@ def test_commands_refuse_a_grip_law_where_it_does_not_apply():
         SimEvalConfig(controller="blind", expert_grip_control="servo")
     with pytest.raises(ValueError, match="expert_grip_control.*'pinch'"):
         SimEvalConfig(expert_grip_control="pinch")
+
+
+def _pour_servo_episode(env, seed):
+    """The pour servo expert's episode: per step the touch before the command, and the command."""
+    env.reset(seed=seed)
+    expert = make_controller(env, "expert", seed, grip_control="servo")
+    expert.reset()
+    touches, commands = [], []
+    while True:
+        touches.append(env.sim_task.physics.touch())
+        commands.append(expert.act())
+        _, _, terminated, truncated, info = env.step(commands[-1])
+        if terminated or truncated:
+            return touches, np.stack(commands), expert.f_target, info
+
+
+@pytest.mark.parametrize("seed", [0, 5])
+def test_pour_servo_tightens_with_the_shear_and_never_past_the_cap(seed):
+    """Lifted, each grip change is the servo's step on the force the load asks for: every pad at least
+    shear / 0.4 N (and f*), no pad above the 3.4 N cap, computed here from the touch it read. The load
+    does grow (the grip closes while it pours), and the cup is held."""
+    env = LVTGSimEnv("pour", obs_type="agent_pos")
+    try:
+        touches, commands, f_target, info = _pour_servo_episode(env, seed)
+    finally:
+        env.close()
+    assert info["is_success"], seed
+    lift = first_lift_step(commands)
+    for t in range(lift, len(commands)):
+        normal, shear = touches[t].normal, touches[t].shear
+        wanted = max(float(np.max(shear / 0.4 - normal)), f_target - float(normal.min()))
+        error = min(wanted, 3.4 - float(normal.max()))
+        step = np.clip(FragileGraspExpert.SERVO_GAIN * error, -0.00015, 0.0003)
+        assert commands[t, 3] == pytest.approx(commands[t - 1, 3] - step, abs=2e-7), t
+    assert commands[-1, 3] < commands[lift, 3] - 0.0005  # tightened by more than half a millimetre
+
+
+def test_pour_servo_opens_a_grip_that_squeezes_past_the_cap():
+    """A policy that squeezes 2 mm past the servo's grip once lifted presses a pad above the 3.4 N cap;
+    there the servo's label opens from the executed command, while the threshold script's labels never
+    open the executed grip (it only tightens)."""
+    env = LVTGSimEnv("pour", obs_type="agent_pos")
+    try:
+        _, commands, _, _ = _pour_servo_episode(env, 0)
+        lift = first_lift_step(commands)
+        squeezing = commands.copy()
+        squeezing[lift:, 3] -= 0.002
+        trace = []
+        _, servo_labels = run_policy_episode(
+            env, ReplayPolicy(squeezing), 0, trace, expert_labels=True, grip_control="servo"
+        )
+        threshold_trace = []
+        _, threshold_labels = run_policy_episode(
+            env, ReplayPolicy(squeezing), 0, threshold_trace, expert_labels=True
+        )
+    finally:
+        env.close()
+    executed = np.array([r["action"] for r in trace])
+    felt = np.array([max(r["pad_normal"]) for r in trace])[:-1]  # the force each label was made from
+    over = np.flatnonzero(felt > 3.4 + 0.05)
+    over = over[over >= lift]
+    assert len(over) >= 5
+    assert np.all(servo_labels["action"][1:, 3][over] > executed[over, 3])
+    executed_threshold = np.array([r["action"] for r in threshold_trace])
+    labels = threshold_labels["action"][1:, 3]
+    assert np.all(labels[lift:] <= executed_threshold[lift:-1, 3] + 1e-7)
