@@ -11,17 +11,19 @@ from lerobot_lvtg.sim.rollout import make_controller, run_episode
 
 
 def _servo_episode(env, seed):
-    """The servo expert's episode: per step (weaker pad force before the command, command); its f*."""
+    """The servo expert's episode: per step the weaker pad's sensed force and the contact forces
+    (`physics.touch()`), both read before the command, and the command; its f*."""
     env.reset(seed=seed)
     expert = make_controller(env, "expert", seed, grip_control="servo")
     expert.reset()
-    forces, commands = [], []
+    forces, touches, commands = [], [], []
     while True:
         forces.append(float(env.sim_task.physics.pad_normal_forces().min()))
+        touches.append(env.sim_task.physics.touch())
         commands.append(expert.act())
         _, _, terminated, truncated, info = env.step(commands[-1])
         if terminated or truncated:
-            return np.array(forces), np.stack(commands), expert.f_target, info
+            return np.array(forces), touches, np.stack(commands), expert.f_target, info
 
 
 @pytest.mark.parametrize("seed", [0, 2, 7])
@@ -30,7 +32,7 @@ def test_servo_expert_holds_its_force_target_while_lifted(seed):
     of the lift, the weaker pad's force is within 0.05 N of f*, and the grasp succeeds."""
     env = LVTGSimEnv("fragile_grasp", obs_type="agent_pos")
     try:
-        forces, commands, f_target, info = _servo_episode(env, seed)
+        forces, _, commands, f_target, info = _servo_episode(env, seed)
         stiffness = env.sim_task.params["stiffness"]
     finally:
         env.close()
@@ -46,7 +48,7 @@ def test_servo_expert_opens_a_grip_that_squeezes_too_hard():
     exactly the law's step; the threshold script instead labels back the grip it lifted at."""
     env = LVTGSimEnv("fragile_grasp", obs_type="agent_pos")
     try:
-        forces, commands, f_target, _ = _servo_episode(env, 3)
+        forces, _, commands, f_target, _ = _servo_episode(env, 3)
         lift = first_lift_step(commands)
         squeezing = commands.copy()
         squeezing[lift:, 3] -= 0.0005
@@ -147,20 +149,6 @@ def test_commands_refuse_a_grip_law_where_it_does_not_apply():
         SimEvalConfig(expert_grip_control="pinch")
 
 
-def _pour_servo_episode(env, seed):
-    """The pour servo expert's episode: per step the touch before the command, and the command."""
-    env.reset(seed=seed)
-    expert = make_controller(env, "expert", seed, grip_control="servo")
-    expert.reset()
-    touches, commands = [], []
-    while True:
-        touches.append(env.sim_task.physics.touch())
-        commands.append(expert.act())
-        _, _, terminated, truncated, info = env.step(commands[-1])
-        if terminated or truncated:
-            return touches, np.stack(commands), expert.f_target, info
-
-
 @pytest.mark.parametrize("seed", [0, 5])
 def test_pour_servo_tightens_with_the_shear_and_never_past_the_cap(seed):
     """Lifted, each grip change is the servo's step on the force the load asks for: every pad at least
@@ -168,7 +156,7 @@ def test_pour_servo_tightens_with_the_shear_and_never_past_the_cap(seed):
     does grow (the grip closes while it pours), and the cup is held."""
     env = LVTGSimEnv("pour", obs_type="agent_pos")
     try:
-        touches, commands, f_target, info = _pour_servo_episode(env, seed)
+        _, touches, commands, f_target, info = _servo_episode(env, seed)
     finally:
         env.close()
     assert info["is_success"], seed
@@ -188,7 +176,7 @@ def test_pour_servo_opens_a_grip_that_squeezes_past_the_cap():
     open the executed grip (it only tightens)."""
     env = LVTGSimEnv("pour", obs_type="agent_pos")
     try:
-        _, commands, _, _ = _pour_servo_episode(env, 0)
+        _, _, commands, _, _ = _servo_episode(env, 0)
         lift = first_lift_step(commands)
         squeezing = commands.copy()
         squeezing[lift:, 3] -= 0.002
