@@ -135,6 +135,7 @@ class ProtocolBudget:
         action_loss_weights: Weights of ACT's L1 loss per action dimension, by name ({} = unweighted).
         ema_decay: `act_lvtg`'s `ema_decay`: the policies predict with a moving average of their weights
             (None = the last step's weights, ACT's way).
+        ema_warmup_power: `act_lvtg`'s `ema_warmup_power`: how fast that average's window widens.
         trainer: "lvtg-train" (LeRobot's training with the dataset decoded once into memory) or
             "lerobot-train".
         curve_points: Checkpoints per policy on the learning curve (evenly spaced; the last is the final
@@ -188,6 +189,7 @@ class ProtocolBudget:
     reactive_action_joints: list[str] = field(default_factory=lambda: ["gripper"])
     action_loss_weights: dict[str, float] = field(default_factory=lambda: {"gripper": 4.0})
     ema_decay: float | None = None
+    ema_warmup_power: float = 0.75
     trainer: str = "lvtg-train"
     curve_points: int = 1
     curve_episodes: int = 20
@@ -220,6 +222,7 @@ class ProtocolBudget:
             relative_action_centred=self.relative_action_centred,
             previous_action_token=self.previous_action_token,
             ema_decay=self.ema_decay,
+            ema_warmup_power=self.ema_warmup_power,
         )
         if self.execution_episodes is not None and self.execution_episodes < 1:
             raise ValueError(f"`execution_episodes` must be >= 1; got {self.execution_episodes}.")
@@ -299,6 +302,7 @@ class ProtocolBudget:
             f"--policy.reactive_action_joints={json.dumps(self.reactive_action_joints)}",
             f"--policy.action_loss_weights={json.dumps(self.action_loss_weights)}",
             f"--policy.ema_decay={'null' if self.ema_decay is None else self.ema_decay}",
+            f"--policy.ema_warmup_power={self.ema_warmup_power}",
         ]
 
     def variant_args(self, variant: str) -> list[str]:

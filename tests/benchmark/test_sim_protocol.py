@@ -332,3 +332,6 @@ def test_budget_passes_the_weight_average_and_checks_it():
     assert "--policy.ema_decay=null" in ProtocolBudget().policy_args()
     with pytest.raises(ValueError, match="`ema_decay` must lie strictly between 0 and 1"):
         ProtocolBudget(ema_decay=1.5)
+    assert "--policy.ema_warmup_power=0.9" in ProtocolBudget(ema_warmup_power=0.9).policy_args()
+    with pytest.raises(ValueError, match="`ema_warmup_power` must lie in"):
+        ProtocolBudget(ema_warmup_power=0.0)

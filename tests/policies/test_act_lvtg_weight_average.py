@@ -15,8 +15,9 @@ from lerobot_lvtg.policies.act_lvtg.weight_average import WeightAverage
 DECAY = 0.6
 
 
-def _trained_policy(steps: int = 4, **config) -> ACTLVTGPolicy:
-    """A tiny raw-mode policy after `steps` AdamW steps, each followed by `update()` as lerobot-train does."""
+def _trained_policy(steps: int = 4, history: list | None = None, **config) -> ACTLVTGPolicy:
+    """A tiny raw-mode policy after `steps` AdamW steps, each followed by `update()` as lerobot-train does
+    (the trainable weights after each step appended to `history`, if given)."""
     torch.manual_seed(0)
     policy = ACTLVTGPolicy(tiny_lvtg_config(tactile_mode="raw", **config))
     optimizer = torch.optim.AdamW(policy.parameters(), lr=1e-2)
@@ -27,6 +28,8 @@ def _trained_policy(steps: int = 4, **config) -> ACTLVTGPolicy:
         optimizer.step()
         optimizer.zero_grad()
         policy.update()
+        if history is not None:
+            history.append(_trainable(policy))
     return policy
 
 
@@ -48,6 +51,17 @@ def test_average_follows_the_warm_up_schedule():
         torch.testing.assert_close(average.w, expected)
     assert int(average.num_updates) == len(values)
     assert decay == 0.6  # the ceiling was reached within the six updates
+
+
+def test_warm_up_power_one_averages_every_step_equally():
+    history = []
+    policy = _trained_policy(steps=4, history=history, ema_decay=0.99, ema_warmup_power=1.0)
+    # Decay 1 - 1/(1 + n) at update n is a running mean; the 0.99 ceiling is not reached in four updates.
+    for name in history[0]:
+        mean = torch.stack([weights[name] for weights in history]).mean(dim=0)
+        torch.testing.assert_close(getattr(policy.weight_average, name.replace(".", "__")), mean)
+    with pytest.raises(ValueError, match="ema_warmup_power"):
+        tiny_lvtg_config(ema_decay=0.99, ema_warmup_power=1.5)
 
 
 def test_eval_mode_predicts_with_the_average_and_train_mode_restores_the_weights():

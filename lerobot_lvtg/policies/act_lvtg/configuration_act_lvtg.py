@@ -151,6 +151,10 @@ class ACTLVTGConfig(ACTConfig):
             (warm-up `1 - (1 + n)^(-3/4)` at update n); the policy predicts with the average in eval mode,
             and trains its own weights in train mode. Both are saved in `model.safetensors`. None (default,
             ACT's and the paper's): no average, the policy predicts with the weights of the last step.
+        ema_warmup_power: How fast the average's window widens: the decay at update n is
+            min(ema_decay, 1 - (1 + n)^(-power)), a window of about (1 + n)^power steps. After 3,000 steps,
+            0.75 (default) gives the last ~270 steps half the weight, 0.9 (with `ema_decay=0.9995`) the last
+            ~800; 1.0 is the plain mean of every step so far until `ema_decay` caps it.
     """
 
     # Tactile branch.
@@ -190,6 +194,7 @@ class ACTLVTGConfig(ACTConfig):
     # Training.
     optimizer_fused: bool = True
     ema_decay: float | None = None
+    ema_warmup_power: float = 0.75
 
     def __post_init__(self):
         super().__post_init__()
@@ -239,6 +244,8 @@ class ACTLVTGConfig(ACTConfig):
             raise ValueError(
                 f"`ema_decay` must lie strictly between 0 and 1 (or be null). Got {self.ema_decay}."
             )
+        if not 0.0 < self.ema_warmup_power <= 1.0:
+            raise ValueError(f"`ema_warmup_power` must lie in (0, 1]. Got {self.ema_warmup_power}.")
         if self.input_image_size is not None and len(self.input_image_size) != 2:
             raise ValueError(f"`input_image_size` must be [height, width]. Got {self.input_image_size}.")
 

@@ -606,7 +606,7 @@ class ACTLVTGPolicy(ACTPolicy):
         self.weight_average = None
         if config.ema_decay is not None:
             trainable = {name: p for name, p in self.model.named_parameters() if p.requires_grad}
-            self.weight_average = WeightAverage(trainable, config.ema_decay)
+            self.weight_average = WeightAverage(trainable, config.ema_decay, config.ema_warmup_power)
         self._weight_layout = torch.contiguous_format
         self.reset()
 
