@@ -34,12 +34,18 @@ def _trained_policy(steps: int = 4, history: list | None = None, **config) -> AC
 
 
 def _trainable(policy: ACTLVTGPolicy) -> dict[str, torch.Tensor]:
-    return {name: p.detach().clone() for name, p in policy.model.named_parameters() if p.requires_grad}
+    """The trainable weights and the trained batch norms' running statistics, copied."""
+    tensors = {name: p.detach().clone() for name, p in policy.model.named_parameters() if p.requires_grad}
+    for name, module in policy.model.named_modules():
+        if isinstance(module, torch.nn.BatchNorm2d):  # not ACT's RGB trunk's FrozenBatchNorm2d
+            tensors[f"{name}.running_mean"] = module.running_mean.clone()
+            tensors[f"{name}.running_var"] = module.running_var.clone()
+    return tensors
 
 
 def test_average_follows_the_warm_up_schedule():
     weight = torch.nn.Parameter(torch.zeros(3, dtype=torch.float64))
-    average = WeightAverage({"w": weight}, max_decay=0.6, power=0.75)
+    average = WeightAverage(lambda: {"w": weight}, max_decay=0.6, power=0.75)
     values = [torch.full((3,), float(v), dtype=torch.float64) for v in (4.0, -2.0, 7.0, 1.0, 3.0, 0.5)]
     expected = None
     for n, value in enumerate(values):
@@ -57,6 +63,8 @@ def test_warm_up_power_one_averages_every_step_equally():
     history = []
     policy = _trained_policy(steps=4, history=history, ema_decay=0.99, ema_warmup_power=1.0)
     # Decay 1 - 1/(1 + n) at update n is a running mean; the 0.99 ceiling is not reached in four updates.
+    # The raw tactile trunk's batch norms train: their running statistics are averaged with the weights.
+    assert any(name.endswith("running_var") for name in history[0])
     for name in history[0]:
         mean = torch.stack([weights[name] for weights in history]).mean(dim=0)
         torch.testing.assert_close(getattr(policy.weight_average, name.replace(".", "__")), mean)
@@ -76,9 +84,9 @@ def test_eval_mode_predicts_with_the_average_and_train_mode_restores_the_weights
         {k: v for k, v in policy.state_dict().items() if not k.startswith("weight_average.")}
     )
     with torch.no_grad():
-        for name, p in reference.model.named_parameters():
+        for name, tensor in [*reference.model.named_parameters(), *reference.model.named_buffers()]:
             if name in averaged:
-                p.copy_(averaged[name])
+                tensor.copy_(averaged[name])
     batch = random_batch(seed=11)
     observation = {k: v for k, v in batch.items() if k.startswith("observation.")}
     policy.eval()
@@ -161,3 +169,14 @@ def test_lerobot_train_moves_the_average_every_step_and_resumes_it(tmp_path, syn
         [f"--config_path={config}", "--resume=true", f"--output_dir={out_dir}", "--steps=3"], tmp_path
     )
     assert updates("000003") == 3
+
+
+def test_average_follows_buffers_that_module_to_replaced():
+    policy = _trained_policy(ema_decay=DECAY)
+    averaged = {
+        name: getattr(policy.weight_average, name.replace(".", "__")).clone() for name in _trainable(policy)
+    }
+    policy.to(torch.float64)  # replaces every buffer (the batch norms' statistics) by a new tensor
+    policy.eval()
+    for name, value in _trainable(policy).items():
+        torch.testing.assert_close(value, averaged[name].double())

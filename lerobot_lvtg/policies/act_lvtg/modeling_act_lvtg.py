@@ -605,10 +605,25 @@ class ACTLVTGPolicy(ACTPolicy):
         self.loss_weights = self._resolve_loss_weights()
         self.weight_average = None
         if config.ema_decay is not None:
-            trainable = {name: p for name, p in self.model.named_parameters() if p.requires_grad}
-            self.weight_average = WeightAverage(trainable, config.ema_decay, config.ema_warmup_power)
+            self.weight_average = WeightAverage(
+                self._averaged_tensors, config.ema_decay, config.ema_warmup_power
+            )
         self._weight_layout = torch.contiguous_format
         self.reset()
+
+    def _averaged_tensors(self) -> dict[str, Tensor]:
+        """What `ema_decay` averages: the trainable weights, and the batch norms' running statistics.
+
+        The statistics track the live weights' activations; averaged weights normalised with them see the
+        wrong mean and scale in every trained batch norm (measured on pour: held-out gripper error 0.68 mm
+        against 0.40 for the live weights of the same training), so they are averaged alongside.
+        """
+        tensors: dict[str, Tensor] = {n: p for n, p in self.model.named_parameters() if p.requires_grad}
+        for module_name, module in self.model.named_modules():
+            if isinstance(module, nn.modules.batchnorm._BatchNorm) and module.track_running_stats:
+                tensors[f"{module_name}.running_mean"] = module.running_mean
+                tensors[f"{module_name}.running_var"] = module.running_var
+        return tensors
 
     def train(self, mode: bool = True) -> ACTLVTGPolicy:
         """`nn.Module.train`, and the weights that go with it: the averaged weights in eval mode

@@ -1,4 +1,4 @@
-"""An exponential moving average of a policy's trainable weights, kept beside them.
+"""An exponential moving average of a policy's trainable weights and batch-norm statistics.
 
 Behaviour cloning's closed-loop success swings widely between neighbouring checkpoints of one run, while
 the training loss barely moves: each SGD step shifts the policy's action in states the demonstrations do
@@ -11,32 +11,41 @@ else; the owner swaps it into the live parameters while it is in eval mode (`app
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from torch import Tensor, nn
 
 
 class WeightAverage(nn.Module):
-    """Shadow copies of `parameters`, updated by `update()` after each optimiser step.
+    """Shadow copies of `tensors`, updated by `update()` after each optimiser step.
 
     Args:
-        parameters: The named parameters to average (the trainable ones; frozen weights need none).
+        tensors: Returns the named tensors to average, always the same names in the same order: the
+            trainable parameters (frozen weights need none) and the buffers that follow them, such as
+            batch norms' running statistics. Called at every use, because `Module.to` replaces buffers
+            (parameters keep their identity), so a tensor held from construction could go stale.
         max_decay: Ceiling of the per-step decay, in (0, 1) (`ACTLVTGConfig` checks `ema_decay`): the
             average spans about 1 / (1 - decay) steps.
         power: Warm-up exponent: the decay at update n is min(max_decay, 1 - (1 + n)^(-power)), so the
             first updates follow the weights closely and the window widens as training settles.
     """
 
-    def __init__(self, parameters: dict[str, nn.Parameter], max_decay: float, power: float = 0.75):
+    def __init__(self, tensors: Callable[[], dict[str, Tensor]], max_decay: float, power: float = 0.75):
         super().__init__()
         self.max_decay = max_decay
         self.power = power
-        self._live = list(parameters.values())
-        # Buffer names cannot hold dots; the parameter's own path keeps the file readable.
-        self._names = [name.replace(".", "__") for name in parameters]
-        for name, param in zip(self._names, self._live, strict=True):
-            self.register_buffer(name, param.detach().clone())
+        self._tensors = tensors
+        live = tensors()
+        # Buffer names cannot hold dots; the tensor's own path keeps the file readable.
+        self._names = [name.replace(".", "__") for name in live]
+        for name, tensor in zip(self._names, live.values(), strict=True):
+            self.register_buffer(name, tensor.detach().clone())
         self.register_buffer("num_updates", torch.zeros((), dtype=torch.long))
         self.applied = False
+
+    def _live(self) -> list[Tensor]:
+        return [t.detach() for t in self._tensors().values()]
 
     def _shadows(self) -> list[Tensor]:
         return [getattr(self, name) for name in self._names]
@@ -52,12 +61,12 @@ class WeightAverage(nn.Module):
         if self.applied:
             raise RuntimeError("The weight average is swapped into the model; restore it before updating.")
         weight = 1.0 - self.decay()
-        torch._foreach_lerp_(self._shadows(), [p.detach() for p in self._live], weight)
+        torch._foreach_lerp_(self._shadows(), self._live(), weight)
         self.num_updates += 1
 
     @torch.no_grad()
     def _swap(self) -> None:
-        for live, shadow in zip(self._live, self._shadows(), strict=True):
+        for live, shadow in zip(self._live(), self._shadows(), strict=True):
             held = live.detach().clone()
             live.copy_(shadow)
             shadow.copy_(held)
