@@ -146,9 +146,10 @@ class ACTLVTGConfig(ACTConfig):
             `make_policy`; leave it unset.
         optimizer_fused: The training preset's AdamW uses PyTorch's fused kernel (`FusedAdamWConfig`);
             false: LeRobot's `AdamWConfig`, exactly `act`'s optimiser.
-        ema_decay: Keep an exponential moving average of the trainable weights, updated after every
-            optimiser step (`policy.update()`, which `lerobot-train` calls), with this ceiling on its decay
-            (warm-up `1 - (1 + n)^(-3/4)` at update n); the policy predicts with the average in eval mode,
+        ema_decay: Keep an exponential moving average of the trainable weights (and of the batch norms'
+            running statistics, which follow them), updated after every optimiser step (`policy.update()`,
+            which `lerobot-train` calls), with this ceiling on its decay (warm-up: `ema_warmup_power`);
+            the policy predicts with the average in eval mode,
             and trains its own weights in train mode. Both are saved in `model.safetensors`. None (default,
             ACT's and the paper's): no average, the policy predicts with the weights of the last step.
         ema_warmup_power: How fast the average's window widens: the decay at update n is
