@@ -12,6 +12,7 @@ Whatever it shows is reported as is.
     python benchmarks/bench_sim_protocol.py                 # preset "smoke": pipeline check, minutes
     python benchmarks/bench_sim_protocol.py --preset small  # ~ the README's small-budget table
     python benchmarks/bench_sim_protocol.py --preset cpu    # fragile_grasp on 2 CPU cores, < 2 h
+    python benchmarks/bench_sim_protocol.py --preset cpu_pour  # pour on 2 CPU cores
     python benchmarks/bench_sim_protocol.py --preset gpu    # fragile_grasp on one H100-class GPU, ~8 min
     python benchmarks/bench_sim_protocol.py --preset full   # the benchmark: 3 seeds, 200 demos, 50 evals
 """
@@ -52,6 +53,13 @@ PRESETS = {
             "tasks": ["fragile_grasp"], "curve_points": 3, "curve_episodes": 10,
             "execution_modes": ["ensemble:0.01"], "execution_episodes": 20, "execution_variants": ["raw"],
             "demo_action_noise": {"hand_x": 0.003, "hand_z": 0.003, "gripper": 0.0003}, "jobs": 2},
+    # Pour: 100 force-servo demos, the gripper from the previous command (offsets about zero) and the
+    # policy's weight average, with a window of the last ~800 of 3,000 steps. 53 min for `raw` alone.
+    "cpu_pour": {"demos": 100, "pretrain_steps": 600, "train_steps": 3000, "eval_episodes": 50, "seeds": [0],
+                 "tasks": ["pour"], "curve_points": 3, "curve_episodes": 10, "expert_grip_control": "servo",
+                 "demo_action_noise": {"hand_x": 0.003, "hand_z": 0.003, "gripper": 0.0002},
+                 "relative_action_anchor": "previous_action", "relative_action_centred": False,
+                 "ema_decay": 0.9995, "ema_warmup_power": 0.9, "jobs": 2},
     # One task on one H100-class GPU in about 8 minutes (sim and rendering stay on the CPU cores): not yet run.
     "gpu": {"demos": 60, "pretrain_steps": 600, "train_steps": 4000, "eval_episodes": 50, "seeds": [0],
             "tasks": ["fragile_grasp"], "batch_size": 32, "pretrain_batch_size": 64, "device": "cuda",

@@ -1,6 +1,7 @@
 """The sim protocol's pieces that need no training: budgets, execution modes, reuse, pooled intervals, and
 its scheduling of the variants (with stand-in commands)."""
 
+import importlib.util
 import json
 import sys
 import threading
@@ -335,3 +336,28 @@ def test_budget_passes_the_weight_average_and_checks_it():
     assert "--policy.ema_warmup_power=0.9" in ProtocolBudget(ema_warmup_power=0.9).policy_args()
     with pytest.raises(ValueError, match="`ema_warmup_power` must lie in"):
         ProtocolBudget(ema_warmup_power=0.0)
+
+
+def _bench_presets() -> dict:
+    """`PRESETS` of benchmarks/bench_sim_protocol.py (a script, not a module of the package)."""
+    path = Path(__file__).parents[2] / "benchmarks" / "bench_sim_protocol.py"
+    spec = importlib.util.spec_from_file_location("bench_sim_protocol", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.PRESETS
+
+
+def test_every_benchmark_preset_is_a_budget_whose_policies_parse():
+    """A misspelt key or an inconsistent setting in a preset fails here, not an hour into a run."""
+    presets = _bench_presets()
+    for name, preset in presets.items():
+        budget = ProtocolBudget(**preset)
+        args = [a.replace("--policy.", "--", 1) for a in budget.policy_args()]
+        cfg = draccus.parse(ACTLVTGConfig, args=args)
+        assert cfg.chunk_size == budget.chunk_size, name
+    pour = draccus.parse(
+        ACTLVTGConfig,
+        args=[a.replace("--policy.", "--", 1) for a in ProtocolBudget(**presets["cpu_pour"]).policy_args()],
+    )
+    assert (pour.relative_action_anchor, pour.relative_action_centred) == ("previous_action", False)
+    assert (pour.ema_decay, pour.ema_warmup_power) == (0.9995, 0.9)
