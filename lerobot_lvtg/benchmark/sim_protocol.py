@@ -507,12 +507,17 @@ def run_task_seed(
                 f"[{task} seed {seed}] {variant} step {step}: offline on {budget.heldout_demos} held-out demos"
             )
             t0 = time.perf_counter()
-            # In this process, so one variant at a time: concurrent video decoding in one process crashes
-            # FFmpeg's libavutil (measured: a segfault with --jobs=2).
-            with offline_lock:
-                if (n_threads := threads()) is not None:  # process-wide: safe under the lock, the only
-                    torch.set_num_threads(n_threads)  # in-process torch work
-                offline_step = evaluate_policy_offline(checkpoint, heldout_repo, heldout_ds, heldout)
+            offline_file = root / f"offline_{variant}_{step}.json"
+            if budget.reuse and offline_file.exists():
+                offline_step = json.loads(offline_file.read_text())
+            else:
+                # In this process, so one variant at a time: concurrent video decoding in one process
+                # crashes FFmpeg's libavutil (measured: a segfault with --jobs=2).
+                with offline_lock:
+                    if (n_threads := threads()) is not None:  # process-wide: safe under the lock, the
+                        torch.set_num_threads(n_threads)  # only in-process torch work
+                    offline_step = evaluate_policy_offline(checkpoint, heldout_repo, heldout_ds, heldout)
+                write_json_atomic(offline_file, offline_step, default=float)
             stage_times[f"offline_{variant}_{step}"] = time.perf_counter() - t0
             metrics_file = root / f"eval_{variant}_{step}.json"
             say(f"[{task} seed {seed}] {variant} step {step}: lvtg-sim-eval, {episodes} episodes")

@@ -110,6 +110,8 @@ def _fake_pipeline(monkeypatch, calls: list, both_training: threading.Barrier | 
     import lerobot_lvtg.policies.act_lvtg.evaluation as evaluation
 
     def fake_run_command(cmd, log, reuse=None, threads=None):
+        if reuse is not None and Path(reuse).exists():  # as `run_command`: an existing output is kept
+            return 0.0
         args = dict(a.removeprefix("--").split("=", 1) for a in cmd if a.startswith("--") and "=" in a)
         calls.append((cmd[2], threads))
         if cmd[2].endswith(("lvtg_train", "lerobot_train")):
@@ -117,7 +119,7 @@ def _fake_pipeline(monkeypatch, calls: list, both_training: threading.Barrier | 
                 both_training.wait(timeout=30)  # BrokenBarrierError if the other variant is not training
             out = Path(args["output_dir"]) / "checkpoints"
             for step in range(int(args["save_freq"]), int(args["steps"]) + 1, int(args["save_freq"])):
-                (out / f"{step:06d}" / "pretrained_model").mkdir(parents=True)
+                (out / f"{step:06d}" / "pretrained_model").mkdir(parents=True, exist_ok=True)
         elif cmd[2].endswith("lvtg_sim_eval"):
             policy = args.get("policy.path", args.get("controller", ""))
             rate = 0.1 * (len(policy) % 7)  # differs between checkpoints, the same in every run
@@ -361,3 +363,29 @@ def test_every_benchmark_preset_is_a_budget_whose_policies_parse():
     )
     assert (pour.relative_action_anchor, pour.relative_action_centred) == ("previous_action", False)
     assert (pour.ema_decay, pour.ema_warmup_power) == (0.9995, 0.9)
+
+
+def test_reuse_reads_back_the_offline_scores_instead_of_recomputing_them(tmp_path, monkeypatch):
+    import lerobot_lvtg.benchmark.sim_protocol as protocol
+    import lerobot_lvtg.policies.act_lvtg.evaluation as evaluation
+
+    budget = ProtocolBudget(
+        demos=2, heldout_demos=1, train_steps=4, curve_points=2, eval_episodes=2, curve_episodes=1,
+        tasks=["fragile_grasp"], variants=["raw"], reuse=True,
+    )  # fmt: skip
+    _fake_pipeline(monkeypatch, [], None)
+    scored: list[str] = []
+
+    def counting_offline(ckpt, *args):
+        scored.append(Path(ckpt).parent.name)
+        return {"checkpoint": Path(ckpt).parent.name, "gripper_mae": 0.001 * len(scored)}
+
+    monkeypatch.setattr(evaluation, "evaluate_policy_offline", counting_offline)
+    first = protocol.run_task_seed("fragile_grasp", 0, budget, tmp_path, tmp_path / "log")
+    assert scored == ["000002", "000004"]
+    again = protocol.run_task_seed("fragile_grasp", 0, budget, tmp_path, tmp_path / "log")
+    assert scored == ["000002", "000004"]  # nothing scored a second time
+    assert [c["offline"] for c in again["curves"]["raw"]] == [c["offline"] for c in first["curves"]["raw"]]
+    fresh = ProtocolBudget(**{**budget.__dict__, "reuse": False})
+    protocol.run_task_seed("fragile_grasp", 0, fresh, tmp_path, tmp_path / "log")
+    assert scored == ["000002", "000004", "000002", "000004"]  # without --reuse, scored again
