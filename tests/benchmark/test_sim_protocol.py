@@ -351,16 +351,13 @@ def _bench_presets() -> dict:
 
 def test_every_benchmark_preset_is_a_budget_whose_policies_parse():
     """A misspelt key or an inconsistent setting in a preset fails here, not an hour into a run."""
-    presets = _bench_presets()
-    for name, preset in presets.items():
+    configs = {}
+    for name, preset in _bench_presets().items():
         budget = ProtocolBudget(**preset)
         args = [a.replace("--policy.", "--", 1) for a in budget.policy_args()]
-        cfg = draccus.parse(ACTLVTGConfig, args=args)
-        assert cfg.chunk_size == budget.chunk_size, name
-    pour = draccus.parse(
-        ACTLVTGConfig,
-        args=[a.replace("--policy.", "--", 1) for a in ProtocolBudget(**presets["cpu_pour"]).policy_args()],
-    )
+        configs[name] = draccus.parse(ACTLVTGConfig, args=args)
+        assert configs[name].chunk_size == budget.chunk_size, name
+    pour = configs["cpu_pour"]
     assert (pour.relative_action_anchor, pour.relative_action_centred) == ("previous_action", False)
     assert (pour.ema_decay, pour.ema_warmup_power) == (0.9995, 0.9)
 
