@@ -21,6 +21,7 @@ TACTILE_MODES = ("none", "raw", "pretrained")
 TACTILE_TOKEN_MODES = ("pooled", "feature_map")
 TACTILE_DIAGNOSTICS = ("none", "zero", "shuffle")
 RELATIVE_ACTION_ANCHORS = ("state", "previous_action")
+INT8_ENCODER_TRUNKS = ("off", "tactile", "all")
 
 
 @OptimizerConfig.register_subclass("adamw_fused")
@@ -110,6 +111,13 @@ class ACTLVTGConfig(ACTConfig):
             with bfloat16 dot products (AVX512-BF16 or AMX; elsewhere it stays float32, with a warning).
             Not the same function: a trunk's features move by up to about 1 % of their range, the actions
             by about 0.002 dataset standard deviations (`benchmarks/bench_policy.py`). False (default).
+        inference_int8_encoder: Which of the frozen encoder's trunks run int8 while the policy predicts on
+            CPU in eval mode ("pretrained" mode): "off" (default), "tactile" (f_t) or "all" (f_t and f_v).
+            Static quantisation (`lerobot_lvtg/encoder/int8_trunks.py`) with each activation's range
+            recorded while the policy trains (buffers saved with the weights; a checkpoint trained without
+            them stays float32, with a warning). Not the same function: on the simulated pour data the
+            tactile embedding t keeps a cosine of 0.998 to its float32 value and the visual v 0.94 (median;
+            7-bit activations, a CPU without VNNI), against 0.996 between v of consecutive frames.
         relative_action_joints: Action dimensions, by name (a name that equals or contains an entry, case
             insensitive, e.g. ["gripper"]), predicted as offsets from the state at the chunk's start and
             standardised per chunk step; the policy converts them back, so the robot still receives
@@ -184,6 +192,7 @@ class ACTLVTGConfig(ACTConfig):
     inference_channels_last: bool = True
     inference_native_convolutions: bool = True
     inference_bfloat16_trunks: bool = False
+    inference_int8_encoder: str = "off"
     # Action targets.
     relative_action_joints: list[str] = field(default_factory=list)
     relative_action_anchor: str = "state"
@@ -205,6 +214,7 @@ class ACTLVTGConfig(ACTConfig):
             ("tactile_enhance", self.tactile_enhance, TACTILE_ENHANCE_MODES),
             ("tactile_diagnostic", self.tactile_diagnostic, TACTILE_DIAGNOSTICS),
             ("relative_action_anchor", self.relative_action_anchor, RELATIVE_ACTION_ANCHORS),
+            ("inference_int8_encoder", self.inference_int8_encoder, INT8_ENCODER_TRUNKS),
         ):
             if value not in choices:
                 raise ValueError(f"`{name}` must be one of {list(choices)}. Got {value!r}.")
@@ -220,6 +230,16 @@ class ACTLVTGConfig(ACTConfig):
             raise ValueError(
                 '`tactile_previous_frame=true` widens the "raw" tactile backbone\'s input: it needs '
                 f"`tactile_mode='raw'`, got {self.tactile_mode!r}."
+            )
+        if self.inference_int8_encoder != "off" and self.tactile_mode != "pretrained":
+            raise ValueError(
+                f"`inference_int8_encoder={self.inference_int8_encoder!r}` quantises the frozen LVTG encoder, "
+                f"which only `tactile_mode='pretrained'` has; got {self.tactile_mode!r}."
+            )
+        if self.inference_int8_encoder != "off" and self.tactile_encoder_finetune:
+            raise ValueError(
+                "`inference_int8_encoder` quantises f_t with activation ranges recorded while it was frozen; "
+                "`tactile_encoder_finetune=true` trains f_t: set `inference_int8_encoder='off'`."
             )
         if self.tactile_encoder_finetune and self.tactile_cache_features:
             raise ValueError(

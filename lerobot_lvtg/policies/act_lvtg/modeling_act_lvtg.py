@@ -54,6 +54,7 @@ from torch import Tensor, nn
 from torchvision.models._utils import IntermediateLayerGetter
 from torchvision.ops.misc import FrozenBatchNorm2d
 
+from lerobot_lvtg.encoder.int8_trunks import ActivationRanges, int8_supported
 from lerobot_lvtg.policies.act_lvtg.bfloat16_trunks import (
     bfloat16_supported,
     bfloat16_trunks,
@@ -256,6 +257,9 @@ class FrozenEncoderTokens(nn.Module):
         self.feature_map_tokens = config.tactile_tokens == "feature_map"
         self.cache_features = config.tactile_cache_features
         self.bfloat16_trunks = config.inference_bfloat16_trunks
+        self.int8_trunks = {"off": (), "tactile": ("f_t",), "all": ("f_t", "f_v")}[
+            config.inference_int8_encoder
+        ]
         embed_dim = enc_cfg.embed_dim
         d = config.dim_model
         self.tactile_proj = nn.Linear(embed_dim, d)
@@ -271,37 +275,98 @@ class FrozenEncoderTokens(nn.Module):
             self.pos_2d = ACTSinusoidalPositionEmbedding2d(d // 2)
         # Frame index -> (t, v) embeddings; filled during training when `tactile_cache_features`.
         self._cache: dict[int, Tensor] = {}
+        # The range of every activation of the frozen trunks over the frames they encode in training, for
+        # `inference_int8_encoder` (saved with the weights, so any later checkpoint can switch to int8).
+        trunks = ("f_t", "f_v") if self.use_visual else ("f_t",)
+        self.activation_ranges = nn.ModuleDict(
+            {name: ActivationRanges(getattr(encoder, name)) for name in trunks}
+        )
         # The encoder only ever runs forward, so a copy with its batch norms folded into the convolutions
         # runs it (`LVTGEncoder.folded_for_inference`): built on first use, again after a state-dict load
-        # or a move to another device or dtype. Not a submodule: the checkpoint holds `encoder` alone.
+        # or a move to another device or dtype; in training its trunks also record the activation ranges.
+        # Not submodules: the checkpoint holds `encoder` alone.
         self._folded: tuple[nn.Module, tuple] | None = None
-        self.register_load_state_dict_post_hook(lambda module, _keys: setattr(module, "_folded", None))
+        self._observing: tuple[nn.Module, tuple] | None = None
+        self.register_load_state_dict_post_hook(self._drop_copies)
+        self._int8_warned = False
+
+    @staticmethod
+    def _drop_copies(module: FrozenEncoderTokens, _keys) -> None:
+        module._folded = module._observing = None
 
     def train(self, mode: bool = True) -> FrozenEncoderTokens:
         super().train(mode)
         self.encoder.eval()  # frozen: its batch norms and dropout never switch to training behaviour
         return self
 
-    def inference_encoder(self) -> nn.Module:
-        """The frozen encoder with its batch norms folded (the same function up to float rounding)."""
+    def _placement(self) -> tuple:
+        """What the encoder's copies depend on: device, dtype and layout of its weights, and their versions
+        while fine-tuning (an optimiser step updates them in place and bumps the version counters)."""
         reference = next(p for p in self.encoder.parameters() if p.ndim == 4)  # a convolution weight
-        # In-place weight updates (a fine-tuning optimiser step) bump the tensors' version counters.
         versions = sum(p._version for p in self.encoder.parameters()) if self.finetune else 0
         # The copy follows the encoder's weight layout (channels-last while the policy is in CPU eval mode).
         layout = torch.contiguous_format if reference.is_contiguous() else torch.channels_last
-        placement = (reference.device, reference.dtype, layout, versions)
+        return reference.device, reference.dtype, layout, versions
+
+    def inference_encoder(self) -> nn.Module:
+        """The frozen encoder with its batch norms folded (the same function up to float rounding), with the
+        trunks `inference_int8_encoder` names in int8 where that is possible."""
+        placement = self._placement()
+        int8 = self._int8_trunk_names(placement[0])
+        # The int8 copies depend on the ranges' values too (by value: no version counters on inference tensors).
+        placement = (
+            *placement,
+            *(tuple(self.activation_ranges[name].ranges.flatten().tolist()) for name in int8),
+        )
         if self._folded is None or self._folded[1] != placement:
-            folded = self.encoder.folded_for_inference().to(memory_format=layout)
+            folded = self.encoder.folded_for_inference().to(memory_format=placement[2])
+            for name in int8:
+                setattr(folded, name, self.activation_ranges[name].int8_trunk(getattr(self.encoder, name)))
             if self.bfloat16_trunks:
-                run_in_bfloat16(folded.f_v)
-                run_in_bfloat16(folded.f_t)
+                for name in ("f_v", "f_t"):
+                    if name not in int8:
+                        run_in_bfloat16(getattr(folded, name))
             self._folded = (folded, placement)
         return self._folded[0]
 
+    def _int8_trunk_names(self, device: torch.device) -> tuple[str, ...]:
+        """The trunks to run in int8: those `inference_int8_encoder` names, on CPU, once calibrated (else
+        none, said once)."""
+        if not self.int8_trunks:
+            return ()
+        reason = None
+        if device.type != "cpu" or not int8_supported():
+            reason = f"PyTorch has no int8 kernels for {device.type!r} here"
+        elif not all(self.activation_ranges[name].calibrated for name in self.int8_trunks):
+            reason = (
+                "the checkpoint holds no activation ranges for them (trained before the ranges were recorded, "
+                "or its encoder never ran in training)"
+            )
+        if reason is None:
+            return self.int8_trunks
+        if not self._int8_warned:
+            logger.warning("`inference_int8_encoder`: %s; the encoder's trunks stay float32.", reason)
+            self._int8_warned = True
+        return ()
+
+    def observing_encoder(self) -> nn.Module:
+        """The folded encoder, float32, whose trunks widen `activation_ranges` as they encode (training)."""
+        placement = self._placement()
+        if self._observing is None or self._observing[1] != placement:
+            observing = self.encoder.folded_for_inference()
+            for name, ranges in self.activation_ranges.items():
+                setattr(observing, name, ranges.observing_trunk(getattr(self.encoder, name)))
+            self._observing = (observing, placement)
+        return self._observing[0]
+
+    def _frozen_copy(self) -> nn.Module:
+        """The folded encoder that computes the frozen branch: observing in training, else for inference."""
+        return self.observing_encoder() if self.training else self.inference_encoder()
+
     def _embed(self, batch: dict[str, Tensor], encoder: nn.Module | None = None) -> Tensor:
         """(B, 2, E): the tactile and visual embeddings (t, v) of each sample, by `encoder` (default: the
-        folded inference copy)."""
-        encoder = encoder if encoder is not None else self.inference_encoder()
+        folded copy, observing in training)."""
+        encoder = encoder if encoder is not None else self._frozen_copy()
         tactile = {k: batch[k] for k in self.tactile_keys}
         state = batch[raw_input_key(OBS_STATE)]
         t = encoder.encode_tactile(tactile, state)
@@ -339,7 +404,7 @@ class FrozenEncoderTokens(nn.Module):
             is_tactile.append(False)
         pos = [self.pos_embed.weight[:, None]]  # (n_1d, 1, D)
         if self.feature_map_tokens:
-            encoder = self.encoder if training_tower else self.inference_encoder()
+            encoder = self.encoder if training_tower else self._frozen_copy()
             with torch.set_grad_enabled(training_tower):
                 fmaps = encoder.tactile_feature_maps({k: batch[k] for k in self.tactile_keys})
             for i, key in enumerate(self.tactile_keys):
