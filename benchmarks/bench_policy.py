@@ -15,7 +15,10 @@ folded, against the unfolded encoder in the same run, the convolutions channels-
 (`inference_channels_last`), against PyTorch's default layout, and on PyTorch's native kernels
 (`inference_native_convolutions`), against oneDNN's, each in the same run. Each `select_action`'s FLOPs
 (PyTorch's counter) are set against the rate a large matrix product sustains in the same run: the latency
-that the same arithmetic would take at that rate, the floor that kernel work alone can approach.
+that the same arithmetic would take at that rate, the floor that kernel work alone can approach. Two
+options that change the function are timed beside the defaults, with the largest change they make to one
+`select_action` output: the trunks in bfloat16 (`inference_bfloat16_trunks`) and the frozen encoder's
+trunks in int8 (`inference_int8_encoder`, quantised with the ranges its training steps recorded).
 
 The interleaved timing runs each `select_action` between training steps, in one process that holds every
 case's policy and optimiser. A deployed policy runs it once per control step with nothing as heavy in
@@ -86,9 +89,18 @@ CASES = {
         "tactile_mode": "pretrained",
         "no_visual_embedding": True,
     },
+    # The frozen encoder's trunks in int8 (`inference_int8_encoder`, off by default: not the same function),
+    # quantised with the activation ranges its training steps recorded.
+    "act_lvtg pretrained, int8 f_t": {"policy": "act_lvtg", "tactile_mode": "pretrained", "int8": "tactile"},
+    "act_lvtg pretrained, int8 f_t and f_v": {
+        "policy": "act_lvtg",
+        "tactile_mode": "pretrained",
+        "int8": "all",
+    },
 }
 BASELINE_CASES = ("unfolded", "default layout", "oneDNN")
-OPTION_CASES = ("bfloat16", "no visual embedding")
+OPTION_CASES = ("bfloat16", "no visual embedding", "int8")
+INT8_CASES = ("act_lvtg pretrained, int8 f_t", "act_lvtg pretrained, int8 f_t and f_v")
 LOOP_CASES = (
     "act (RGB + tactile as cameras)",
     *(
@@ -97,6 +109,7 @@ LOOP_CASES = (
         for mode in ("none", "raw", "pretrained")
     ),
     "act_lvtg pretrained, no visual embedding",
+    *INT8_CASES,
 )
 
 
@@ -173,6 +186,7 @@ def build_case(name: str, args):
             "inference_native_convolutions": not case.get("onednn"),
             "inference_bfloat16_trunks": bool(case.get("bfloat16")),
             "tactile_use_visual_embedding": not case.get("no_visual_embedding"),
+            "inference_int8_encoder": case.get("int8", "off"),
         }
         if case["tactile_mode"] == "pretrained":
             extra["tactile_encoder_path"] = str(_encoder(args))
@@ -247,6 +261,34 @@ def bfloat16_action_change(policy, batch) -> float:
     return float((outputs[1] - outputs[0]).abs().max())
 
 
+def int8_action_change(policy, batch) -> float:
+    """Largest change of one `select_action` output (dataset standard deviations) when the frozen encoder's
+    trunks run in int8 instead of float32, on the same weights and batch."""
+    import torch
+
+    branch = policy.model.tactile_branch
+    names, outputs = branch.int8_trunks, []
+    for int8 in ((), names):
+        branch.int8_trunks = int8
+        policy.eval()
+        policy.reset()
+        with torch.no_grad():
+            outputs.append(
+                policy.select_action({k: v[:1] for k, v in batch.items() if k.startswith("observation.")})
+            )
+    return float((outputs[1] - outputs[0]).abs().max())
+
+
+def record_activation_ranges(policy, batch) -> None:
+    """One training-mode forward, which records the frozen trunks' activation ranges (`int8` cases: a
+    policy never trained has none, and would run float32)."""
+    import torch
+
+    policy.train()
+    with torch.no_grad():
+        policy.forward(batch)
+
+
 def gemm_gflop_per_s(device, size: int = 1024, rounds: int = 10) -> float:
     """What this machine's matrix product sustains (median of `rounds` square float32 products): the rate
     at which a network of convolutions and matrix products could at best run its FLOPs."""
@@ -287,6 +329,11 @@ def time_cases(args) -> dict:
         for name, (policy, batch, _) in built.items()
         if CASES[name].get("bfloat16")
     }
+    int8_change = {
+        name: int8_action_change(policy, batch)
+        for name, (policy, batch, _) in built.items()
+        if CASES[name].get("int8")
+    }
     median_latency = {name: statistics.median(latency[name]) for name in CASES}
     return {
         name: {
@@ -299,6 +346,7 @@ def time_cases(args) -> dict:
             "trainable_params_m": sum(p.numel() for p in built[name][0].parameters() if p.requires_grad)
             / 1e6,
             **({"bfloat16_max_action_change": change[name]} if name in change else {}),
+            **({"int8_max_action_change": int8_change[name]} if name in int8_change else {}),
         }
         for name in CASES
     }
@@ -334,6 +382,8 @@ def control_loop_latency(name: str, args) -> dict:
     torch.set_num_threads(args.threads)
     device = torch.device(args.device)
     policy, batch, _ = build_case(name, args)
+    if CASES[name].get("int8"):
+        record_activation_ranges(policy, batch)
     for _ in range(args.warmup + 2):
         select_action(policy, batch)
     times = sorted(_timed(lambda: select_action(policy, batch), device) for _ in range(args.loop_calls))
@@ -475,6 +525,10 @@ def main() -> None:
         change = results[f"act_lvtg {mode}, bfloat16 trunks"]["bfloat16_max_action_change"]
         print(f"select_action {mode}: float32 {ours * 1e3:.1f} ms, bfloat16 trunks {bf16 * 1e3:.1f} ms "
               f"(x{ours / bf16:.2f} faster; actions move by at most {change:.4f} std)")  # fmt: skip
+    for name in INT8_CASES:
+        print(f"select_action {name}: {latency[name] * 1e3:.1f} ms against float32's "
+              f"{latency['act_lvtg pretrained'] * 1e3:.1f} ms (x{latency['act_lvtg pretrained'] / latency[name]:.2f} "
+              f"faster; actions move by at most {results[name]['int8_max_action_change']:.4f} std)")  # fmt: skip
     alone = latency["act_lvtg pretrained, no visual embedding"]
     print(f"select_action pretrained: with the visual embedding {latency['act_lvtg pretrained'] * 1e3:.1f} ms, "
           f"without (RGB encoded once) {alone * 1e3:.1f} ms")  # fmt: skip
@@ -489,6 +543,9 @@ def main() -> None:
         ),
         "select_action < 40 ms in every act_lvtg mode with bfloat16 trunks (medians)": all(
             latency[f"act_lvtg {mode}, bfloat16 trunks"] < 0.040 for mode in ("none", "raw", "pretrained")
+        ),
+        "pretrained select_action < 40 ms with the int8 encoder, f_t / f_t and f_v (medians)": all(
+            latency[name] < 0.040 for name in INT8_CASES
         ),
         "pretrained select_action <= 1.3x act with the same image streams (medians)": pre[
             "select_action_s_median"
@@ -509,6 +566,9 @@ def main() -> None:
         )
         targets["pretrained select_action < 40 ms without the visual embedding as a control loop"] = (
             loop_latency["act_lvtg pretrained, no visual embedding"] < 0.040
+        )
+        targets["pretrained select_action < 40 ms with the int8 encoder as a control loop"] = all(
+            loop_latency[name] < 0.040 for name in INT8_CASES
         )
     for target, ok in targets.items():
         print(f"target {target}: {'met' if ok else 'NOT met'}")

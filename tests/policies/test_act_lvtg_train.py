@@ -197,3 +197,15 @@ def test_offline_evaluation_matches_a_frame_by_frame_computation(trained):
     # raw mode has touch to shuffle; the shuffled error is a different number for this policy.
     assert result["action_mae_touch_shuffled"] is not None
     assert len(result["action_mae_per_dim_touch_shuffled"]) == len(expected)
+
+
+def test_offline_evaluation_checks_its_config_overrides(trained):
+    """Overrides must name fields of the checkpoint's config and pass its checks, before any evaluation."""
+    from lerobot_lvtg.policies.act_lvtg.evaluation import evaluate_policy_offline
+
+    ckpt = trained["out"] / "checkpoints" / "last" / "pretrained_model"
+    args = (ckpt, "local/lvtg_synthetic", trained["root"], [1])
+    with pytest.raises(ValueError, match=r"names no field of ACTLVTGConfig: \['not_a_field'\]"):
+        evaluate_policy_offline(*args, config_overrides={"not_a_field": 1})
+    with pytest.raises(ValueError, match="only `tactile_mode='pretrained'` has"):  # a raw checkpoint
+        evaluate_policy_offline(*args, config_overrides={"inference_int8_encoder": "tactile"})

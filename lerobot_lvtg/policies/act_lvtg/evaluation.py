@@ -6,11 +6,18 @@ tactile tokens shuffled across the batch (`tactile_diagnostic="shuffle"`: right-
 frame). Used by `lvtg-demo` and by the sim protocol (`lerobot_lvtg.benchmark.sim_protocol`).
 """
 
+import dataclasses
 from pathlib import Path
+from typing import Any
 
 
 def evaluate_policy_offline(
-    checkpoint: Path, repo_id: str, root: Path, episodes: list[int], batch_size: int = 16
+    checkpoint: Path,
+    repo_id: str,
+    root: Path,
+    episodes: list[int],
+    batch_size: int = 16,
+    config_overrides: dict[str, Any] | None = None,
 ) -> dict:
     """Held-out metrics of one checkpoint, loaded with LeRobot's factory and processors.
 
@@ -20,6 +27,8 @@ def evaluate_policy_offline(
         root: The dataset's local root.
         episodes: Held-out episode indices to evaluate on (every full batch of their frames).
         batch_size: Evaluation batch size; must be >= 2 for the shuffle diagnostic.
+        config_overrides: Policy config fields to change from the checkpoint's (e.g. an inference option,
+            {"inference_int8_encoder": "all"}), validated as the config is.
 
     Returns:
         {"l1_loss": chunk L1 in normalised units (ACT's loss, eval mode), "action_mae": mean |a - a_hat|
@@ -47,6 +56,11 @@ def evaluate_policy_offline(
             f"`batch_size` must be >= 2 (the shuffle diagnostic permutes the batch); got {batch_size}"
         )
     cfg = PreTrainedConfig.from_pretrained(checkpoint)
+    if config_overrides:
+        unknown = sorted(set(config_overrides) - {f.name for f in dataclasses.fields(cfg)})
+        if unknown:
+            raise ValueError(f"`config_overrides` names no field of {type(cfg).__name__}: {unknown}")
+        cfg = dataclasses.replace(cfg, **config_overrides)  # runs the config's checks again
     cfg.pretrained_path = checkpoint
     # The frames the policy trained on: its action chunk, and the previous observation where it reads one.
     delta_timestamps = resolve_delta_timestamps(cfg, LeRobotDatasetMetadata(repo_id, root=root))
