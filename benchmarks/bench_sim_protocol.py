@@ -135,6 +135,11 @@ def main() -> None:
     )
     ap.add_argument("--ema_decay", type=float, help="the policies' weight average (-1 = none)")
     ap.add_argument("--ema_warmup_power", type=float, help="how fast that average's window widens")
+    ap.add_argument(
+        "--inference_int8_encoder",
+        choices=("off", "tactile", "all"),
+        help="the pretrained variants' frozen-encoder trunks in int8 at inference",
+    )
     ap.add_argument("--trainer", choices=("lvtg-train", "lerobot-train"))
     ap.add_argument(
         "--execution_modes", nargs="*", help="e.g. ensemble:0.01 steps:1 steps:5 (final policies)"
@@ -156,7 +161,8 @@ def main() -> None:
                 "curve_episodes", "execution_episodes", "chunk_size", "n_action_steps", "variants",
                 "relative_action_joints", "relative_action_anchor", "previous_action_token", "tactile_previous_frame", "reactive_action_joints", "action_loss_weights", "trainer", "execution_modes",
                 "execution_variants", "demo_action_noise", "demo_action_noise_correlation", "dagger_rounds",
-                "dagger_episodes", "expert_grip_control", "ema_warmup_power"):  # fmt: skip
+                "dagger_episodes", "expert_grip_control", "ema_warmup_power",
+                "inference_int8_encoder"):  # fmt: skip
         if getattr(args, key) is not None:
             p[key] = getattr(args, key)
             overridden = True

@@ -136,6 +136,8 @@ class ProtocolBudget:
         ema_decay: `act_lvtg`'s `ema_decay`: the policies predict with a moving average of their weights
             (None = the last step's weights, ACT's way).
         ema_warmup_power: `act_lvtg`'s `ema_warmup_power`: how fast that average's window widens.
+        inference_int8_encoder: `act_lvtg`'s `inference_int8_encoder` for the variants with a frozen encoder
+            (every "pretrained" variant but `pretrained_finetune`): "off", "tactile" or "all".
         trainer: "lvtg-train" (LeRobot's training with the dataset decoded once into memory) or
             "lerobot-train".
         curve_points: Checkpoints per policy on the learning curve (evenly spaced; the last is the final
@@ -190,6 +192,7 @@ class ProtocolBudget:
     action_loss_weights: dict[str, float] = field(default_factory=lambda: {"gripper": 4.0})
     ema_decay: float | None = None
     ema_warmup_power: float = 0.75
+    inference_int8_encoder: str = "off"
     trainer: str = "lvtg-train"
     curve_points: int = 1
     curve_episodes: int = 20
@@ -224,6 +227,8 @@ class ProtocolBudget:
             ema_decay=self.ema_decay,
             ema_warmup_power=self.ema_warmup_power,
         )
+        if self.inference_int8_encoder != "off":
+            ACTLVTGConfig(tactile_mode="pretrained", inference_int8_encoder=self.inference_int8_encoder)
         if self.execution_episodes is not None and self.execution_episodes < 1:
             raise ValueError(f"`execution_episodes` must be >= 1; got {self.execution_episodes}.")
         if self.curve_points < 1 or self.train_steps % self.curve_points:
@@ -307,8 +312,16 @@ class ProtocolBudget:
 
     def variant_args(self, variant: str) -> list[str]:
         """The `act_lvtg` arguments of one variant: its tactile mode, and the options only it supports."""
-        previous_frame = self.tactile_previous_frame and variant == "raw"
-        return [*VARIANT_ARGS[variant], *(["--policy.tactile_previous_frame=true"] if previous_frame else [])]
+        args = list(VARIANT_ARGS[variant])
+        if self.tactile_previous_frame and variant == "raw":
+            args.append("--policy.tactile_previous_frame=true")
+        if (
+            self.inference_int8_encoder != "off"
+            and variant.startswith("pretrained")
+            and "finetune" not in variant
+        ):
+            args.append(f"--policy.inference_int8_encoder={self.inference_int8_encoder}")
+        return args
 
 
 def execution_args(mode: str) -> list[str]:

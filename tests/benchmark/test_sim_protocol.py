@@ -340,6 +340,17 @@ def test_budget_passes_the_weight_average_and_checks_it():
         ProtocolBudget(ema_warmup_power=0.0)
 
 
+def test_budget_gives_the_int8_encoder_to_the_frozen_encoder_variants_only():
+    budget = ProtocolBudget(variants=[*VARIANTS, *EXTRA_VARIANTS], inference_int8_encoder="all")
+    with_int8 = {
+        v for v in budget.variants if "--policy.inference_int8_encoder=all" in budget.variant_args(v)
+    }
+    assert with_int8 == {"pretrained", "pretrained_feature_map", "pretrained_tactile_only"}
+    assert not any("int8" in a for v in budget.variants for a in ProtocolBudget().variant_args(v))
+    with pytest.raises(ValueError, match="`inference_int8_encoder` must be one of"):
+        ProtocolBudget(inference_int8_encoder="int4")
+
+
 def _bench_presets() -> dict:
     """`PRESETS` of benchmarks/bench_sim_protocol.py (a script, not a module of the package)."""
     path = Path(__file__).parents[2] / "benchmarks" / "bench_sim_protocol.py"
