@@ -163,3 +163,21 @@ def test_int8_encoder_refuses_what_it_cannot_do(overrides, match):
     overrides = {"inference_int8_encoder": "tactile", **overrides}
     with pytest.raises(ValueError, match=match):
         tiny_lvtg_config(**overrides)
+
+
+def test_reset_in_eval_mode_builds_the_inference_copy_before_the_first_step(trained):
+    """An episode's first `select_action` finds the (int8) copy ready: `reset()` built it, as LeRobot's
+    evaluation and recording loops call it before each episode."""
+    policy, _ = trained
+    policy = copy.deepcopy(policy).eval()
+    branch = policy.model.tactile_branch
+    branch._folded = None
+    policy.reset()
+    assert branch._folded is not None and isinstance(branch._folded[0].f_t, Int8Trunk)
+    built = branch._folded[0]
+    policy.select_action({k: v[:1] for k, v in _batch(0).items() if k.startswith("observation.")})
+    assert branch._folded[0] is built
+    policy.train()
+    branch._folded = None
+    policy.reset()  # in training nothing is built
+    assert branch._folded is None

@@ -796,6 +796,10 @@ class ACTLVTGPolicy(ACTPolicy):
         super().reset()
         self.set_previous_action(None)
         self._previous_tactile: dict[str, Tensor] | None = None
+        if not self.training and isinstance(self.model.tactile_branch, FrozenEncoderTokens):
+            # Build the frozen encoder's inference copy now, before an episode starts, rather than at its
+            # first control step (folding takes about 0.1 s, the int8 copies about 1 s more).
+            self.model.tactile_branch.inference_encoder()
 
     def set_previous_action(self, action: Tensor | None, valid: Tensor | None = None) -> None:
         """The normalised command (B, A) issued one control step before the next prediction, which anchors
