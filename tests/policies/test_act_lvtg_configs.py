@@ -46,6 +46,8 @@ def test_cpu_profile_is_small_and_cli_overridable(monkeypatch, variant):
     # Reactive execution: a fresh chunk every control step, ensembled (ACT's temporal ensembling).
     assert (p.temporal_ensemble_coeff, p.n_action_steps, p.chunk_size) == (0.01, 1, 20)
     assert p.reactive_action_joints == ["gripper"]  # the grip acts on the newest chunk alone
+    # Inside a 40 ms control period on 2 cores: the frozen encoder's trunks in int8 (pretrained only).
+    assert p.inference_int8_encoder == ("all" if variant == "pretrained" else "off")
 
 
 def test_training_preset_is_acts_adamw_with_the_fused_kernel(monkeypatch):
