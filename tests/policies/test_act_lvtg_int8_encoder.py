@@ -181,3 +181,13 @@ def test_reset_in_eval_mode_builds_the_inference_copy_before_the_first_step(trai
     branch._folded = None
     policy.reset()  # in training nothing is built
     assert branch._folded is None
+
+
+def test_without_the_visual_embedding_all_quantises_f_t_alone(encoder_dir):
+    policy = _policy(encoder_dir, inference_int8_encoder="all", tactile_use_visual_embedding=False).train()
+    branch = policy.model.tactile_branch
+    assert set(branch.activation_ranges) == {"f_t"} and branch.int8_trunks == ("f_t",)
+    policy.forward(_batch(0))
+    policy.eval()
+    folded = branch.inference_encoder()
+    assert isinstance(folded.f_t, Int8Trunk) and isinstance(folded.f_v, ResNetTrunk)

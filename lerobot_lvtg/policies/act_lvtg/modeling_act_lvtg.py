@@ -257,9 +257,6 @@ class FrozenEncoderTokens(nn.Module):
         self.feature_map_tokens = config.tactile_tokens == "feature_map"
         self.cache_features = config.tactile_cache_features
         self.bfloat16_trunks = config.inference_bfloat16_trunks
-        self.int8_trunks = {"off": (), "tactile": ("f_t",), "all": ("f_t", "f_v")}[
-            config.inference_int8_encoder
-        ]
         embed_dim = enc_cfg.embed_dim
         d = config.dim_model
         self.tactile_proj = nn.Linear(embed_dim, d)
@@ -281,6 +278,9 @@ class FrozenEncoderTokens(nn.Module):
         self.activation_ranges = nn.ModuleDict(
             {name: ActivationRanges(getattr(encoder, name)) for name in trunks}
         )
+        # Without the visual embedding f_v never runs: "all" is then f_t alone.
+        wanted = {"off": (), "tactile": ("f_t",), "all": ("f_t", "f_v")}[config.inference_int8_encoder]
+        self.int8_trunks = tuple(name for name in wanted if name in self.activation_ranges)
         # The encoder only ever runs forward, so a copy with its batch norms folded into the convolutions
         # runs it (`LVTGEncoder.folded_for_inference`): built on first use, again after a state-dict load
         # or a move to another device or dtype; in training its trunks also record the activation ranges.
