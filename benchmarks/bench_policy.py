@@ -244,14 +244,14 @@ def select_action_gflop(policy, batch) -> float:
     return counter.get_total_flops() / 1e9
 
 
-def bfloat16_action_change(policy, batch) -> float:
+def action_change(policy, batch, switch) -> float:
     """Largest change of one `select_action` output (normalised action units, i.e. dataset standard
-    deviations) when the policy's trunks run in bfloat16 instead of float32, on the same weights and batch."""
+    deviations) between `switch(False)` and `switch(True)`, on the same weights and batch."""
     import torch
 
     outputs = []
     for enabled in (False, True):
-        policy.config.inference_bfloat16_trunks = enabled
+        switch(enabled)
         policy.eval()
         policy.reset()
         with torch.no_grad():
@@ -259,24 +259,18 @@ def bfloat16_action_change(policy, batch) -> float:
                 policy.select_action({k: v[:1] for k, v in batch.items() if k.startswith("observation.")})
             )
     return float((outputs[1] - outputs[0]).abs().max())
+
+
+def bfloat16_action_change(policy, batch) -> float:
+    """`action_change` of the policy's trunks in bfloat16 instead of float32."""
+    return action_change(policy, batch, lambda on: setattr(policy.config, "inference_bfloat16_trunks", on))
 
 
 def int8_action_change(policy, batch) -> float:
-    """Largest change of one `select_action` output (dataset standard deviations) when the frozen encoder's
-    trunks run in int8 instead of float32, on the same weights and batch."""
-    import torch
-
+    """`action_change` of the frozen encoder's trunks in int8 instead of float32."""
     branch = policy.model.tactile_branch
-    names, outputs = branch.int8_trunks, []
-    for int8 in ((), names):
-        branch.int8_trunks = int8
-        policy.eval()
-        policy.reset()
-        with torch.no_grad():
-            outputs.append(
-                policy.select_action({k: v[:1] for k, v in batch.items() if k.startswith("observation.")})
-            )
-    return float((outputs[1] - outputs[0]).abs().max())
+    names = branch.int8_trunks
+    return action_change(policy, batch, lambda on: setattr(branch, "int8_trunks", names if on else ()))
 
 
 def record_activation_ranges(policy, batch) -> None:

@@ -215,7 +215,7 @@ class ProtocolBudget:
                 "`reactive_action_joints` act on a fresh chunk every step, which needs temporal ensembling: "
                 "set `temporal_ensemble_coeff` or `reactive_action_joints=[]`."
             )
-        # The policy config's own checks of the anchor and the average, before anything runs (imported
+        # The policy config's own checks of the anchor, the average and the int8 encoder, before anything runs (imported
         # here: this module stays free of torch at import).
         from lerobot_lvtg.policies.act_lvtg.configuration_act_lvtg import ACTLVTGConfig
 
@@ -226,9 +226,9 @@ class ProtocolBudget:
             previous_action_token=self.previous_action_token,
             ema_decay=self.ema_decay,
             ema_warmup_power=self.ema_warmup_power,
+            tactile_mode="pretrained",  # the mode the int8 encoder option applies to
+            inference_int8_encoder=self.inference_int8_encoder,
         )
-        if self.inference_int8_encoder != "off":
-            ACTLVTGConfig(tactile_mode="pretrained", inference_int8_encoder=self.inference_int8_encoder)
         if self.execution_episodes is not None and self.execution_episodes < 1:
             raise ValueError(f"`execution_episodes` must be >= 1; got {self.execution_episodes}.")
         if self.curve_points < 1 or self.train_steps % self.curve_points:

@@ -90,6 +90,18 @@ def _observers(graph: torch.fx.GraphModule) -> list[ObserverBase]:
     return [module for module in modules if isinstance(module, ObserverBase)]
 
 
+_OBSERVER_COUNTS: dict[tuple, int] = {}
+
+
+def _observer_count(trunk: ResNetTrunk) -> int:
+    """How many activations of `trunk` are quantised: traced once per architecture (its modules' names and
+    types; f_v and f_t share one), not at every policy construction."""
+    architecture = tuple((name, type(module).__name__) for name, module in trunk.named_modules())
+    if architecture not in _OBSERVER_COUNTS:
+        _OBSERVER_COUNTS[architecture] = len(_observers(_observed_graph(trunk)))
+    return _OBSERVER_COUNTS[architecture]
+
+
 class ActivationRanges(nn.Module):
     """The smallest and largest value each quantised activation of one trunk has taken (buffer `ranges`,
     (N, 2), saved with the weights), recorded by an `observing_trunk` while it computes the trunk on real
@@ -101,7 +113,7 @@ class ActivationRanges(nn.Module):
 
     def __init__(self, trunk: ResNetTrunk):
         super().__init__()
-        n = len(_observers(_observed_graph(trunk)))
+        n = _observer_count(trunk)
         self.register_buffer("ranges", torch.tensor([[float("inf"), float("-inf")]]).repeat(n, 1))
 
     @property
